@@ -1,0 +1,1 @@
+"""EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator and the controller node."""

@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ehss_controller</name>
+  <version>0.1.0</version>
+  <description>EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator and the controller node.</description>
+  <maintainer email="dev@ehss-hil.invalid">ehss-hil developers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>ehss_msgs</exec_depend>
+  <exec_depend>ehss_plant</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

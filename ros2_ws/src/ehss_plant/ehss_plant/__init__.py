@@ -1,0 +1,1 @@
+"""EHSS plant model (servo valve, double-rod cylinder, vibrator-ground load) and the plant node."""

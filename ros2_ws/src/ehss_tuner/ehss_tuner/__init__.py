@@ -1,0 +1,1 @@
+"""ABC optimiser, objective, model and HIL evaluators and the tuner node."""

@@ -1,0 +1,27 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'ehss_tuner'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ehss-hil developers',
+    maintainer_email='dev@ehss-hil.invalid',
+    description='ABC optimiser, objective, model and HIL evaluators and the tuner node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'tuner = ehss_tuner.tuner_node:main',
+        ],
+    },
+)
