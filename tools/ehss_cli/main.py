@@ -1,0 +1,69 @@
+"""ehss-hil command-line entry point: `tools/ehss SUBCOMMAND [options]`.
+
+Each subcommand lives in its own module of this folder and exposes ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+#: subcommand name -> module in ehss_cli (order = order in --help)
+SUBCOMMANDS = {
+    'setup': 'setup',
+    'test': 'test',
+    'demo': 'demo',
+    'tune': 'tune',
+    'record': 'record',
+    'replay': 'replay',
+    'resim': 'resim',
+    'plot': 'plot',
+    'study': 'study',
+    'reproduce': 'reproduce',
+    'bench': 'bench',
+}
+
+
+def _load(name: str):
+    try:
+        return importlib.import_module(f'ehss_cli.{SUBCOMMANDS[name]}')
+    except ModuleNotFoundError as exc:
+        if exc.name == f'ehss_cli.{SUBCOMMANDS[name]}':
+            return None
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog='tools/ehss',
+        description='ehss-hil: ROS 2 hardware-in-the-loop lab for electro-hydraulic servo systems.',
+    )
+    sub = parser.add_subparsers(dest='command', metavar='SUBCOMMAND')
+    for name in SUBCOMMANDS:
+        mod = _load(name)
+        if mod is None:
+            continue
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments and run the chosen subcommand."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, '_run', None):
+        parser.print_help()
+        return 0 if argv is None and len(sys.argv) == 1 else 2
+    return int(args._run(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
