@@ -43,11 +43,15 @@ fi
 
 # 3. pinned packages ----------------------------------------------------------
 step_name="install pinned packages"
-req_hash="$(hash_of "$ROOT/requirements.lock" "$ROOT/requirements.txt")"
+req_hash="$(hash_of "$ROOT/requirements.lock" "$ROOT/requirements.txt" "$ROOT/requirements-nodeps.txt")"
 if ! stamp_ok pip "$req_hash"; then
   say "installing pinned packages (requirements.lock)"
   "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r "$ROOT/requirements.lock" \
     || fail "pip could not install requirements.lock (is PyPI reachable?)"
+  if [ -f "$ROOT/requirements-nodeps.txt" ]; then
+    "$VENV/bin/python" -m pip install --disable-pip-version-check -q --no-deps -r "$ROOT/requirements-nodeps.txt" \
+      || fail "pip could not install requirements-nodeps.txt"
+  fi
   stamp_set pip "$req_hash"
   rm -f "$VENV/.stamp-cmakefix" "$VENV/.stamp-build"
 fi
