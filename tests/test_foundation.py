@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from rosutil import INSTALL, ROOT, executable_path, spin_until, start_python, wait_for_match
 
 EXECUTABLES = [
