@@ -17,7 +17,7 @@ setup(
     zip_safe=True,
     maintainer='ehss-hil developers',
     maintainer_email='dev@ehss-hil.invalid',
-    description='EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator and the controller node.',
+    description='EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator, node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -17,7 +17,7 @@ setup(
     zip_safe=True,
     maintainer='ehss-hil developers',
     maintainer_email='dev@ehss-hil.invalid',
-    description='EHSS plant model (servo valve, double-rod cylinder, vibrator-ground load) and the plant node.',
+    description='EHSS plant model (servo valve, cylinder, vibrator-ground load) and the plant node.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

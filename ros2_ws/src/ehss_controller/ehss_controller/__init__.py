@@ -1,1 +1,1 @@
-"""EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator and the controller node."""
+"""EHSS controllers (adaptive backstepping, sliding mode, PID), reference generator, controller node."""

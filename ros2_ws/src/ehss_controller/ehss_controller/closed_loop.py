@@ -1,0 +1,211 @@
+"""Closed-loop simulator: plant kernel + control law kernel in one jitted loop (pure, no rclpy).
+
+``simulate_batch`` runs N episodes (one gain row each) in ONE numba kernel, ``prange`` over episodes.
+Each episode: at every plant tick k the sensors are read (``ehss_plant.model.measure``); every
+``ratio`` ticks the controller runs ``laws.control_step``; the command is held (zero-order hold) while
+``ehss_plant.model.plant_tick`` integrates one plant tick. The plant ticks at ``min(plant.dt,
+1/control_rate_hz)``, so control rates above 1 kHz shrink the plant tick to the control period.
+
+Traces are full plant rate, n + 1 samples (k = 0..n, t = k dt); ``u[k]`` is the command applied over
+[t_k, t_k+1) (the last sample is the command the controller would send at t_n).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from ehss_plant.model import PlantParams, measure, plant_tick
+from ehss_plant.scenario import draw_streams
+
+from . import laws
+from .laws.common import C_U_PREV
+from .reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate
+
+#: |position| [m] beyond which an episode counts as diverged (the rest of its trace is NaN)
+DIVERGENCE_POSITION = 100.0
+
+
+@dataclass
+class Traces:
+    """Closed-loop traces of N episodes, n + 1 samples each (SI units)."""
+
+    t: np.ndarray            # (n+1,) time [s]
+    ref: np.ndarray          # (4, n+1) r, r_dot, r_ddot, r_dddot (shared by all episodes)
+    position: np.ndarray     # (N, n+1) measured position xi1 [m]
+    velocity: np.ndarray     # (N, n+1) measured velocity xi2 [m/s]
+    pressure: np.ndarray     # (N, n+1) measured load pressure xi3 [Pa]
+    u: np.ndarray            # (N, n+1) valve command after the current limit [A]
+    u_unlimited: np.ndarray  # (N, n+1) law output before the limit [A]
+    saturated: np.ndarray    # (N, n+1) bool, the limit clipped the command
+    estimates: np.ndarray    # (N, n+1, E) adaptive estimates / integrator / surface (see estimate_names)
+    estimate_names: tuple[str, ...]
+    diverged: np.ndarray     # (N,) bool, |position| exceeded DIVERGENCE_POSITION or went non-finite
+    law: str
+    gains: np.ndarray        # (N, G)
+    control_rate_hz: float
+    dt: float                # plant tick [s]
+    ratio: int               # plant ticks per control period
+    current_limit: float     # [A]
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def r(self) -> np.ndarray:
+        """(n+1,) reference position [m]."""
+        return self.ref[0]
+
+    @property
+    def e1(self) -> np.ndarray:
+        """(N, n+1) position error xi1 - r [m]."""
+        return self.position - self.ref[0]
+
+    def episode(self, m: int) -> Traces:
+        """Traces of episode m alone (N = 1)."""
+        sl = slice(m, m + 1)
+        return Traces(self.t, self.ref, self.position[sl], self.velocity[sl], self.pressure[sl], self.u[sl],
+                      self.u_unlimited[sl], self.saturated[sl], self.estimates[sl], self.estimate_names,
+                      self.diverged[sl], self.law, self.gains[sl], self.control_rate_hz, self.dt, self.ratio,
+                      self.current_limit, dict(self.meta))
+
+
+@numba.njit(cache=True, parallel=True)
+def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: np.ndarray, x0: np.ndarray,
+               ref: np.ndarray, D: np.ndarray, noise: np.ndarray, ratio: int, dt: float, slots: np.ndarray,
+               pos: np.ndarray, vel: np.ndarray, prs: np.ndarray, U: np.ndarray, UU: np.ndarray,
+               EST: np.ndarray, div: np.ndarray) -> None:
+    n_ep = G.shape[0]
+    n1 = ref.shape[0]
+    nn = noise.shape[1]
+    nd = D.shape[1]
+    dtc = dt * ratio
+    for m in numba.prange(n_ep):
+        x = x0.copy()
+        cs = C0[m].copy()
+        g = G[m].copy()
+        meas = np.empty(3)
+        u = cs[C_U_PREV]
+        uu = u
+        dead = False
+        for k in range(n1):
+            if dead:
+                pos[m, k] = math.nan
+                vel[m, k] = math.nan
+                prs[m, k] = math.nan
+                U[m, k] = math.nan
+                UU[m, k] = math.nan
+                for j in range(slots.shape[0]):
+                    EST[m, k, j] = math.nan
+                continue
+            a, b, c = measure(x, noise[m, k % nn], p)
+            meas[0] = a
+            meas[1] = b
+            meas[2] = c
+            if k % ratio == 0:
+                u, uu = laws.control_step(law, meas, ref[k], g, cs, nominal, dtc)
+            pos[m, k] = a
+            vel[m, k] = b
+            prs[m, k] = c
+            U[m, k] = u
+            UU[m, k] = uu
+            for j in range(slots.shape[0]):
+                EST[m, k, j] = cs[slots[j]]
+            if k + 1 < n1:
+                x = plant_tick(x, u, k * dt, p, D[m, k % nd])
+                if not (math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])) \
+                        or abs(x[2]) > 100.0:
+                    dead = True
+                    div[m] = True
+
+
+def _plant_for_rate(plant: PlantParams, control_rate_hz: float) -> tuple[PlantParams, int]:
+    period = 1.0 / float(control_rate_hz)
+    if period < plant.dt * (1 - 1e-9):
+        return plant.replace(dt=period), 1
+    ratio = int(round(period / plant.dt))
+    if ratio < 1 or abs(ratio * plant.dt - period) > 1e-9 * period:
+        raise ValueError(f'control period {period:g} s is not a multiple of the plant tick {plant.dt:g} s')
+    return plant, ratio
+
+
+def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None = None,
+                   reference: ReferenceSpec | str | None = None, duration: float = 20.0,
+                   control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
+                   nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
+                   cstate0: np.ndarray | None = None, n_episodes: int | None = None) -> Traces:
+    """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
+
+    gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
+    plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
+    pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
+    (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
+    (scenario random streams) or one for all. Returns ``Traces`` at the plant tick."""
+    lid = laws.law_id(law)
+    name = laws.law_name(lid)
+    if gains is None or isinstance(gains, dict):
+        G = laws.gain_vector(lid, gains)[None, :]
+    else:
+        G = np.atleast_2d(np.asarray(gains, dtype=np.float64))
+    if G.shape[1] != len(laws.GAIN_TABLE[name]):
+        raise ValueError(f'{name} takes {len(laws.GAIN_TABLE[name])} gains, got {G.shape[1]}')
+    seeds_arr = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
+    n_ep = max(G.shape[0], seeds_arr.size, int(n_episodes or 1))
+    if G.shape[0] == 1 and n_ep > 1:
+        G = np.repeat(G, n_ep, axis=0)
+    if seeds_arr.size == 1 and n_ep > 1:
+        seeds_arr = np.repeat(seeds_arr, n_ep)
+    if G.shape[0] != n_ep or seeds_arr.size != n_ep:
+        raise ValueError(f'gains ({G.shape[0]}) and seeds ({seeds_arr.size}) must have one row per episode')
+    G = np.ascontiguousarray(G)
+    plant = plant or PlantParams()
+    plant, ratio = _plant_for_rate(plant, control_rate_hz)
+    p = plant.pack()
+    nominal = laws.nominal_vector(PlantParams(), current_limit) if nominal is None else \
+        np.asarray(nominal, dtype=np.float64)
+    spec = reference if isinstance(reference, ReferenceSpec) else (
+        ReferenceSpec.parse(reference) if reference else DEFAULT_REFERENCE)
+    n = int(round(duration / plant.dt))
+    t = np.arange(n + 1) * plant.dt
+    ref4 = evaluate(spec, t)
+    ref = np.ascontiguousarray(ref4.T)
+    noise_on = plant.noise_position > 0 or plant.noise_velocity > 0 or plant.noise_pressure > 0
+    rand_on = plant.disturbance == 'random' and plant.dist_amplitude != 0.0
+    D = np.zeros((n_ep, n if rand_on else 1))
+    noise = np.zeros((n_ep, n + 1 if noise_on else 1, 3))
+    if noise_on or rand_on:
+        for m in range(n_ep):
+            st = draw_streams(plant, n, int(seeds_arr[m]))
+            if rand_on:
+                D[m] = st.d_rand
+            if noise_on:
+                noise[m] = st.noise
+    C0 = np.zeros((n_ep, laws.CSTATE_SIZE)) if cstate0 is None else np.ascontiguousarray(
+        np.broadcast_to(np.asarray(cstate0, dtype=np.float64), (n_ep, laws.CSTATE_SIZE)))
+    slots = np.array(laws.ESTIMATE_SLOTS[name], dtype=np.int64)
+    shape = (n_ep, n + 1)
+    pos, vel, prs, U, UU = (np.empty(shape) for _ in range(5))
+    EST = np.empty((n_ep, n + 1, slots.size))
+    div = np.zeros(n_ep, dtype=np.bool_)
+    _run_batch(lid, G, C0, nominal, p, plant.initial_state(), ref, D, noise, ratio, plant.dt, slots,
+               pos, vel, prs, U, UU, EST, div)
+    lim = float(nominal[laws.common.N_UMAX])
+    sat = (np.abs(UU) > lim) if lim > 0 else np.zeros(shape, dtype=bool)
+    return Traces(t, ref4, pos, vel, prs, U, UU, sat, EST, laws.ESTIMATE_NAMES[name], div, name, G,
+                  float(control_rate_hz), plant.dt, ratio, lim,
+                  {'reference': str(spec), 'duration': float(duration), 'seeds': seeds_arr.tolist()})
+
+
+def simulate(law: str | int, gains: np.ndarray | dict | None = None, plant: PlantParams | None = None,
+             reference: ReferenceSpec | str | None = None, duration: float = 20.0,
+             control_rate_hz: float = 1000.0, seed: int = 0, **kw) -> Traces:
+    """One closed-loop episode (``simulate_batch`` with N = 1)."""
+    return simulate_batch(law, gains, plant, reference, duration, control_rate_hz, seed, **kw)
+
+
+def paper_step_plant(**changes) -> PlantParams:
+    """The plant of the paper's experiments: Table 1 with the constant velocity disturbance d = 0.1 m/s
+    (section 5); other fields (e.g. ``contact``) at the ``PlantParams`` defaults unless changed."""
+    base = dict(disturbance='constant', dist_amplitude=0.1)
+    base.update(changes)
+    return PlantParams(**base)

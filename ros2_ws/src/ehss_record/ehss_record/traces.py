@@ -1,0 +1,139 @@
+"""Per-step traces of a recorded run and its score (pure: no rclpy).
+
+:func:`load_traces` joins a bag's ``plant_state``, ``reference``, ``valve_command`` and
+``controller_state`` on the plant step: one row per step of the last episode in the bag (a reset
+restarts the step counter; only the part after the last restart is kept). :func:`score` computes the
+objective of eq. (5.1) and the metrics with ``ehss_tuner.objective`` (the tuner's own scoring).
+
+Conventions: t = (step - first step) * dt with dt from the recorded plant times; e1 = true (noise-free)
+position - r, the tracking error the paper plots; u = the commanded valve current of valve_command.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ehss_record.bag import BagError, BagReader
+
+
+@dataclass
+class Traces:
+    """Aligned per-step arrays of one run."""
+
+    path: str
+    label: str
+    controller: str
+    step: np.ndarray
+    t: np.ndarray            #: [s] from the first kept step
+    position: np.ndarray     #: measured x3 [m]
+    true_position: np.ndarray
+    r: np.ndarray            #: reference [m]
+    u: np.ndarray            #: commanded current [A]
+    e1: np.ndarray           #: true_position - r [m]
+    saturated: np.ndarray | None = None
+    dt: float = 1e-3
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _topic(topics: set[str], base: str) -> str | None:
+    hits = sorted(t for t in topics if t.rsplit('/', 1)[-1] == base)
+    return hits[0] if hits else None
+
+
+def _last_episode(steps: np.ndarray) -> int:
+    """Index where the last run of increasing steps starts (after the last reset)."""
+    drops = np.nonzero(np.diff(steps.astype(np.int64)) < 0)[0]
+    return int(drops[-1] + 1) if drops.size else 0
+
+
+def load_traces(path: str | os.PathLike, label: str | None = None, duration: float | None = None) -> Traces:
+    """Traces of the last episode recorded in a bag (only t <= ``duration`` if given)."""
+    reader = BagReader(path)
+    topics = set(reader.topics())
+    names = {b: _topic(topics, b) for b in ('plant_state', 'reference', 'valve_command', 'controller_state')}
+    if names['plant_state'] is None or names['valve_command'] is None:
+        raise BagError(f'{path}: a run needs plant_state and valve_command topics (has {sorted(topics)})')
+    cols: dict[str, dict[str, list]] = {
+        'plant_state': {'step': [], 'time': [], 'position': [], 'true_position': []},
+        'reference': {'step': [], 'r': []},
+        'valve_command': {'step': [], 'current': []},
+        'controller_state': {'step': [], 'saturated': [], 'controller': []},
+    }
+    by_topic = {v: k for k, v in names.items() if v}
+    for raw, msg in BagReader(path).decoded(list(by_topic)):
+        c = cols[by_topic[raw.topic]]
+        for f in c:
+            c[f].append(getattr(msg, f))
+    ps = {k: np.asarray(v) for k, v in cols['plant_state'].items()}
+    i0 = _last_episode(ps['step'])
+    ps = {k: v[i0:] for k, v in ps.items()}
+    # keep the last message per step (a lockstep plant republishes a state after a timeout)
+    steps, first_idx = np.unique(ps['step'][::-1], return_index=True)
+    idx = len(ps['step']) - 1 - first_idx
+    ps = {k: v[idx] for k, v in ps.items()}
+
+    def per_step(name: str, fld: str, default: float = np.nan) -> np.ndarray:
+        c = cols[name]
+        out = np.full(steps.size, default, dtype=object if fld == 'controller' else float)
+        if not c['step']:
+            return out
+        s = np.asarray(c['step'])
+        v = np.asarray(c[fld], dtype=object if fld == 'controller' else float)
+        j0 = _last_episode(s)
+        s, v = s[j0:], v[j0:]
+        pos = np.searchsorted(steps, s)
+        ok = (pos < steps.size) & (steps[np.minimum(pos, steps.size - 1)] == s)
+        out[pos[ok]] = v[ok]  # later messages of the same step win
+        return out
+
+    u = per_step('valve_command', 'current')
+    have_cmd = ~np.isnan(u)
+    if not have_cmd.any():
+        raise BagError(f'{path}: no valve_command answers a recorded plant step')
+    # the run is the steps the controller answered (drop a trailing unanswered state)
+    last = int(np.nonzero(have_cmd)[0][-1])
+    first = int(np.nonzero(have_cmd)[0][0])
+    sl = slice(first, last + 1)
+    steps_k = steps[sl]
+    u = u[sl]
+    u = np.where(np.isnan(u), 0.0, u)
+    r = per_step('reference', 'r')[sl]
+    sat = per_step('controller_state', 'saturated')[sl] if cols['controller_state']['step'] else None
+    ctrl_names = [c for c in cols['controller_state']['controller'] if c]
+    controller = ctrl_names[-1] if ctrl_names else ''
+    times = ps['time'][sl].astype(float)
+    dt = float(np.median(np.diff(times))) if times.size > 1 else 1e-3
+    if not dt > 0:
+        dt = 1e-3
+    t = (steps_k - steps_k[0]) * dt
+    true_pos = ps['true_position'][sl].astype(float)
+    e1 = true_pos - r
+    if duration is not None:
+        keep = t <= duration + 1e-9
+        steps_k, t, u, r, e1, true_pos = (a[keep] for a in (steps_k, t, u, r, e1, true_pos))
+        sat = None if sat is None else sat[keep]
+        sl = np.arange(sl.start, sl.stop)[keep]
+    return Traces(path=str(path), label=label or controller or os.path.basename(str(path)),
+                  controller=controller, step=steps_k, t=t, position=ps['position'][sl].astype(float),
+                  true_position=true_pos, r=r,
+                  u=u, e1=e1, saturated=None if sat is None else np.nan_to_num(sat).astype(bool), dt=dt,
+                  info={'missing_references': int(np.isnan(r).sum()), 'steps': int(steps_k.size)})
+
+
+def score(tr: Traces) -> dict[str, float]:
+    """Objective (eq. 5.1, 0.01 s samples of e1^2 + u^2) and metrics via ehss_tuner.objective."""
+    from ehss_tuner import objective as obj
+
+    ok = ~np.isnan(tr.r)
+    if not ok.all():
+        raise BagError(f'{tr.path}: {int((~ok).sum())} steps have no recorded reference')
+    m = obj.metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated)
+    out = {'objective': float(obj.objective(tr.t, tr.e1, tr.u))}
+    out.update({k: float(v) for k, v in m.items()})
+    out['duration'] = float(tr.t[-1]) if tr.t.size else 0.0
+    out['steps'] = int(tr.t.size)
+    return out

@@ -1,0 +1,295 @@
+"""Plant model (ehss_plant.model, ehss_plant.scenario) against scipy solve_ivp and physics checks."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from ehss_plant import model as m
+from ehss_plant.model import PlantParams
+from ehss_plant.scenario import StreamCursor, draw_streams
+
+
+def _ivp_tick(p: np.ndarray, x: np.ndarray, u: float, t: float, d_rand: float = 0.0) -> np.ndarray:
+    """Reference for one ZOH tick: DOP853 at rtol 1e-10 on the same right-hand side."""
+    ul = m.limit_current(u, p)
+    x = x.copy()
+    if p[m.P_TAU_V] <= 0.0:
+        x[3] = ul
+    sol = solve_ivp(lambda tt, xx: m.derivative(tt, xx, u, p, d_rand), (t, t + p[m.P_DT]), x,
+                    method='DOP853', rtol=1e-10, atol=1e-13)
+    assert sol.success
+    return sol.y[:, -1].copy()
+
+
+def _objective(pos: np.ndarray, U: np.ndarray, r: float, dt: float) -> float:
+    """Eq. (5.1) with Gamma1 = Gamma2 = 1: samples every 0.01 s from 0.01 s to the end."""
+    every = int(round(0.01 / dt))
+    idx = np.arange(every, len(U) + 1, every)
+    return float(np.sum((pos[idx] - r) ** 2 + U[idx - 1] ** 2))
+
+
+def _pid_closed_loop(stepper, p: np.ndarray, n: int, r: float = 0.2, kp: float = 0.02, ki: float = 0.01,
+                     kd: float = 2e-4):
+    """Simple PID position loop at the control tick, u computed from the state at the tick start."""
+    dt = p[m.P_DT]
+    x = np.zeros(4)
+    integ = 0.0
+    X = np.empty((n + 1, 4))
+    U = np.empty(n)
+    X[0] = x
+    for k in range(n):
+        e = r - x[2]
+        integ += e * dt
+        u = kp * e + ki * integ - kd * x[1]
+        x = stepper(x, u, k * dt)
+        X[k + 1] = x
+        U[k] = u
+    return X, U
+
+
+def test_closed_loop_pid_20s_matches_solve_ivp():
+    params = PlantParams()
+    p = params.pack()
+    n = int(round(20.0 / params.dt))
+    Xr, Ur = _pid_closed_loop(lambda x, u, t: _ivp_tick(p, x, u, t), p, n)
+    X, U = _pid_closed_loop(lambda x, u, t: m.plant_tick(x, u, t, p, 0.0), p, n)
+    # the loop does something non-trivial: it moves to the 0.2 m step and settles
+    assert abs(Xr[-1, 2] - 0.2) < 1e-3 and Xr[:, 2].max() > 0.2
+    pos_err = np.max(np.abs(X[:, 2] - Xr[:, 2]))
+    assert pos_err <= 1e-7, pos_err
+    jr = _objective(Xr[:, 2], Ur, 0.2, params.dt)
+    j = _objective(X[:, 2], U, 0.2, params.dt)
+    assert abs(j / jr - 1.0) <= 1e-6, (j, jr)
+
+
+@pytest.mark.parametrize('scenario', [
+    {},
+    {'contact': False, 'F_max': 0.0},
+    {'disturbance': 'sine', 'dist_amplitude': 0.02, 'dist_freq': 2.0, 'temperature': 'ramp',
+     'temp_delta': 20.0, 'temp_tau': 1.0, 'current_limit': 4e-3},
+    {'spool_tau': 2e-3, 'disturbance': 'constant', 'dist_amplitude': 0.1},
+    {'disturbance': 'random', 'dist_amplitude': 0.05, 'dist_freq': 50.0},
+])
+def test_open_loop_matches_solve_ivp(scenario):
+    params = PlantParams(**scenario)
+    p = params.pack()
+    n = 1000
+    t = np.arange(n) * params.dt
+    U = 3e-3 * np.sin(2 * np.pi * 1.5 * t) + 1e-3
+    D = draw_streams(params, n, seed=7).d_rand
+    X = m.run_ticks(params.initial_state(), U, 0.0, p, D)
+    x = params.initial_state()
+    worst_pos, worst_p = 0.0, 0.0
+    for k in range(n):
+        x = _ivp_tick(p, x, U[k], t[k], D[k])
+        worst_pos = max(worst_pos, abs(x[2] - X[k + 1, 2]))
+        worst_p = max(worst_p, abs(x[0] - X[k + 1, 0]))
+    assert np.ptp(X[:, 2]) > 1e-3  # the piston really moved
+    assert worst_pos <= 1e-7, worst_pos
+    assert worst_p <= 1e-4 * params.Pd, worst_p
+
+
+def test_origin_is_an_equilibrium_and_u0_keeps_it():
+    p = PlantParams().pack()
+    x0 = np.zeros(4)
+    assert np.array_equal(m.derivative(0.0, x0, 0.0, p, 0.0), np.zeros(4))
+    X = m.run_ticks(x0, np.zeros(500), 0.0, p, np.zeros(500))
+    assert np.all(X == 0.0)
+
+
+def test_holding_equilibrium_off_origin():
+    """x3* = 0.1 m is held by x1* = beta x3*/S and the current whose flow equals the leakage."""
+    params = PlantParams()
+    p = params.pack()
+    x3 = 0.1
+
+    def beta_of(x1: float) -> float:
+        return m.load_stiffness(0.0, np.array([x1, 0.0, x3, 0.0]), p)
+
+    x1 = brentq(lambda P: params.S * P - beta_of(P) * x3, 0.0, params.Pd * 0.9)
+    u = brentq(lambda i: params.k * i * math.sqrt(params.Pd - x1)
+               - params.alpha * x1 / (1 + params.gamma * i), 0.0, 1e-3)
+    x = np.array([x1, 0.0, x3, u])
+    d = m.derivative(0.0, x, u, p, 0.0)
+    assert abs(d[0]) < 1e-3 * params.Pd * 1e-6 and abs(d[1]) < 1e-9 and d[2] == 0.0
+    X = m.run_ticks(x, np.full(1000, u), 0.0, p, np.zeros(1000))
+    assert np.max(np.abs(X[:, 2] - x3)) < 1e-9
+    assert m.acceleration(0.0, x, p) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_sign_conventions():
+    p = PlantParams().pack()
+    x0 = np.zeros(4)
+    d = m.derivative(0.0, x0, 1e-3, p, 0.0)
+    assert d[0] > 0  # positive current builds positive load pressure
+    x = m.run_ticks(x0, np.full(50, 1e-3), 0.0, p, np.zeros(50))[-1]
+    assert x[0] > 0 and x[1] > 0 and x[2] > 0  # ... which pushes the piston forward
+    xn = m.run_ticks(x0, np.full(50, -1e-3), 0.0, p, np.zeros(50))[-1]
+    np.testing.assert_allclose(xn[:3], -x[:3], rtol=1e-12, atol=0)  # symmetric valve and load
+    # the spring pulls back: at rest at x3 > 0 with no pressure the acceleration is negative
+    assert m.acceleration(0.0, np.array([0.0, 0.0, 0.1, 0.0]), p) < 0
+    # positive d(t) moves the piston forward at rest
+    pd = PlantParams(disturbance='constant', dist_amplitude=0.1).pack()
+    assert m.derivative(0.0, x0, 0.0, pd, 0.0)[2] == pytest.approx(0.1)
+
+
+def test_valve_law_defined_beyond_pd():
+    params = PlantParams()
+    p = params.pack()
+    for x1 in (-3 * params.Pd, -params.Pd, params.Pd, 3 * params.Pd):
+        for u in (-1.0, -1e-3, 0.0, 1e-3, 1.0):
+            x = np.array([x1, 0.3, 0.1, u])
+            assert np.all(np.isfinite(m.derivative(0.0, x, u, p, 0.0)))
+            assert np.all(np.isfinite(m.plant_tick(x, u, 0.0, p, 0.0)))
+    # flow into a chamber already above supply is zero: only leakage and piston motion remain
+    x = np.array([1.2 * params.Pd, 0.0, 0.0, 0.0])
+    d = m.derivative(0.0, x, 1e-3, p, 0.0)
+    expect = 4 * params.B / params.Vt * (-params.alpha * x[0] / (1 + params.gamma * 1e-3))
+    assert d[0] == pytest.approx(expect, rel=1e-12)
+
+
+def test_energy_conserved_without_losses():
+    """No leakage, damping, contact or input: E = mt x2^2/2 + beta x3^2/2 + Vt x1^2/(8 B) is constant.
+
+    RK4 loses energy as (h omega)^6 per step (omega ~ 532 rad/s here), so the drift must be small and
+    fall ~32x when the sub-steps double.
+    """
+    drift = {}
+    for n_sub in (3, 6):
+        params = PlantParams(alpha=0.0, b0=0.0, F_max=0.0, contact=False, n_sub=n_sub)
+        p = params.pack()
+        x0 = np.array([1e6, 0.5, 0.05, 0.0])
+        X = m.run_ticks(x0, np.zeros(2000), 0.0, p, np.zeros(2000))
+        beta = params.kl + params.dkl
+        E = (0.5 * params.mt * X[:, 1] ** 2 + 0.5 * beta * X[:, 2] ** 2
+             + params.Vt * X[:, 0] ** 2 / (8 * params.B))
+        assert np.ptp(X[:, 2]) > 1e-3 and np.ptp(X[:, 0]) > 1e6  # it oscillates
+        assert np.all(np.diff(E) <= 0)  # RK4 never adds energy here
+        drift[n_sub] = abs(E[-1] / E[0] - 1)
+    assert drift[3] < 1.5e-3
+    assert drift[6] < drift[3] / 25
+
+
+def test_batch_equals_single_bit_for_bit():
+    params = PlantParams(disturbance='random', dist_amplitude=0.05, dist_freq=0.0, current_limit=5e-3)
+    p = params.pack()
+    rng = np.random.default_rng(1)
+    N = 64
+    X = np.column_stack([rng.uniform(-1e7, 1e7, N), rng.uniform(-0.5, 0.5, N), rng.uniform(-0.3, 0.3, N),
+                         np.zeros(N)])
+    for k in range(20):
+        U = rng.uniform(-8e-3, 8e-3, N)
+        D = rng.uniform(-0.05, 0.05, N)
+        Y = m.plant_tick_batch(X, U, k * params.dt, p, D)
+        for j in range(N):
+            assert np.array_equal(Y[j], m.plant_tick(X[j], U[j], k * params.dt, p, D[j]))
+        X = Y
+
+
+def test_run_ticks_batch_equals_run_ticks():
+    params = PlantParams(disturbance='random', dist_amplitude=0.05, dist_freq=0.0)
+    p = params.pack()
+    rng = np.random.default_rng(3)
+    N, n = 8, 300
+    X0 = np.column_stack([rng.uniform(-1e6, 1e6, N), np.zeros(N), rng.uniform(-0.1, 0.1, N), np.zeros(N)])
+    U = rng.uniform(-3e-3, 3e-3, (N, n))
+    D = rng.uniform(-0.05, 0.05, (N, n))
+    Y = m.run_ticks_batch(X0, U, 0.5, p, D)
+    for j in range(N):
+        assert np.array_equal(Y[j], m.run_ticks(X0[j], U[j], 0.5, p, D[j]))
+
+
+def test_current_limit_and_spool_lag():
+    params = PlantParams(current_limit=2e-3, spool_tau=5e-3)
+    p = params.pack()
+    assert m.limit_current(1.0, p) == 2e-3 and m.limit_current(-1.0, p) == -2e-3
+    assert m.limit_current(1e-3, p) == 1e-3
+    assert m.limit_current(1.0, PlantParams().pack()) == 1.0  # limit 0 = off
+    X = m.run_ticks(np.zeros(4), np.full(20, 1.0), 0.0, p, np.zeros(20))
+    t = np.arange(21) * params.dt
+    np.testing.assert_allclose(X[:, 3], 2e-3 * (1 - np.exp(-t / 5e-3)), rtol=1e-6, atol=1e-12)
+    # without spool dynamics the applied current is the limited command right away
+    Y = m.plant_tick(np.zeros(4), 1.0, 0.0, PlantParams(current_limit=2e-3).pack(), 0.0)
+    assert Y[3] == 2e-3
+
+
+def test_disturbance_profiles():
+    def d(t, **kw):
+        return m.disturbance(t, PlantParams(**kw).pack(), 0.7)
+    assert d(1.0) == 0.0
+    assert d(0.0, disturbance='constant', dist_amplitude=0.1) == 0.1
+    assert d(0.4, disturbance='step', dist_amplitude=0.1, dist_t0=0.5) == 0.0
+    assert d(0.5, disturbance='step', dist_amplitude=0.1, dist_t0=0.5) == 0.1
+    assert d(0.625, disturbance='sine', dist_amplitude=0.1, dist_freq=2.0, dist_t0=0.5) == pytest.approx(0.1)
+    assert d(1.0, disturbance='random', dist_amplitude=0.1) == 0.7  # the held sample
+    with pytest.raises(ValueError):
+        PlantParams(disturbance='bogus').pack()
+
+
+def test_drift_and_stiffness_change():
+    params = PlantParams(temperature='ramp', temp_delta=40.0, temp_t0=1.0, temp_tau=2.0,
+                         dkl_step=5000.0, dkl_step_time=3.0, F_max=0.0, contact=False)
+    p = params.pack()
+    x = np.zeros(4)
+    assert m.bulk_modulus(0.5, p) == params.B
+    assert m.bulk_modulus(2.0, p) == pytest.approx(params.B * (1 - 0.005 * 20))
+    assert m.bulk_modulus(9.0, p) == pytest.approx(params.B * (1 - 0.005 * 40))
+    assert m.damping(9.0, x, p) == pytest.approx(params.b0 * (1 - 0.01 * 40))
+    assert m.load_stiffness(2.9, x, p) == params.kl + params.dkl
+    assert m.load_stiffness(3.0, x, p) == params.kl + params.dkl + 5000.0
+
+
+def test_contact_load_and_bounded_delta_f():
+    params = PlantParams()
+    p = params.pack()
+    x = np.array([1e7, 0.2, 0.1, 0.0])
+    th = params.theta
+    assert m.load_stiffness(0.0, x, p) == pytest.approx(
+        params.kl + params.dkl + th[0] * 0.1 ** 2 + th[1] * 0.2 ** 2 + th[2] * 1e14)
+    for v in np.linspace(-5, 5, 101):
+        assert abs(m.damping(0.0, np.array([0.0, v, 0.0, 0.0]), p) - params.b0) <= params.F_max
+    off = PlantParams(contact=False).pack()
+    assert m.load_stiffness(0.0, x, off) == params.kl + params.dkl
+
+
+def test_pack_indices_and_pd():
+    params = PlantParams(B=1.0, Vt=2.0, S=3.0, mt=4.0, n_sub=5, spool_tau=0.25, noise_pressure=7.0)
+    p = params.pack()
+    assert p.dtype == np.float64 and p.shape == (m.N_PARAMS,)
+    assert (p[m.P_B], p[m.P_VT], p[m.P_S], p[m.P_MT]) == (1.0, 2.0, 3.0, 4.0)
+    assert p[m.P_NSUB] == 5 and p[m.P_TAU_V] == 0.25 and p[m.P_NOISE_P] == 7.0
+    assert PlantParams().Pd == 300e5 - 1e5 == PlantParams().pack()[m.P_PD]
+
+
+def test_streams_seeded_prefix_consistent_and_measure():
+    params = PlantParams(disturbance='random', dist_amplitude=0.1, dist_freq=100.0,
+                         noise_position=1e-4, noise_velocity=1e-3, noise_pressure=1e4)
+    a = draw_streams(params, 9000, seed=5)
+    assert np.array_equal(a.d_rand, draw_streams(params, 9000, seed=5).d_rand)
+    assert not np.array_equal(a.d_rand, draw_streams(params, 9000, seed=6).d_rand)
+    b = draw_streams(params, 3000, seed=5, start=4000)
+    assert np.array_equal(a.d_rand[4000:7000], b.d_rand) and np.array_equal(a.noise[4000:7001], b.noise)
+    cur = StreamCursor(params, 5)
+    assert all(cur.d_rand(k) == a.d_rand[k] for k in range(0, 9000, 13))
+    assert np.max(np.abs(a.d_rand)) <= 0.1
+    assert np.all(a.d_rand[:10] == a.d_rand[0])  # held for 10 ticks at 100 Hz
+    # the noise-free parts of the scenario are unaffected by the noise stream
+    assert np.array_equal(draw_streams(params.replace(noise_position=0.0, noise_velocity=0.0,
+                                                      noise_pressure=0.0), 9000, 5).d_rand, a.d_rand)
+    p = params.pack()
+    x = np.array([2e6, 0.1, 0.05, 0.0])
+    meas = np.array([m.measure(x, row, p) for row in a.noise])
+    np.testing.assert_allclose(meas.mean(axis=0), [0.05, 0.1, 2e6], rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(meas.std(axis=0), [1e-4, 1e-3, 1e4], rtol=0.05)
+    assert m.measure(x, a.noise[0], PlantParams().pack()) == (0.05, 0.1, 2e6)
+
+
+def test_simulate_open_loop_callable_and_array_agree():
+    t, X = m.simulate_open_loop(lambda tt: 1e-3 * math.sin(10 * tt), 0.3)
+    U = 1e-3 * np.sin(10 * t[:-1])
+    t2, X2 = m.simulate_open_loop(U, 0.3)
+    assert np.array_equal(X, X2) and X.shape == (301, 4)

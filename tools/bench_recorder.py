@@ -1,0 +1,227 @@
+#!/usr/bin/env python3
+"""Benchmark: the ehss recorder against a raw rclpy subscriber, over DDS between processes.
+
+A publisher (this process) sends the six lab topics (plant_state, valve_command, reference,
+controller_state, joint_states, /clock) once per step on an absolute-deadline grid at several step
+rates (1 kHz = the plant's rate = 6,000 messages/s). The receiver is either the installed recorder
+executable (subscribe raw, trim, write a zstd-chunked MCAP) or the baseline: a process with raw
+subscriptions that only counts. Per rate: messages received / recorded, lost (DDS message-lost
+events + step gaps), and the receiver's CPU per message [us] from psutil; the project figure is the
+recorder's CPU per message, the baseline the raw subscriber's, measured in the same run.
+
+    tools/bench_recorder.py            # 3 repeats, rates 500 / 1000 / 2000 steps/s, 4 s each
+    tools/bench_recorder.py --quick    # 1 repeat, 2 s each
+Writes bench/results/recorder.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+INSTALL = ROOT / 'ros2_ws' / 'install'
+TOPICS = {
+    '/ehss/plant_state': 'ehss_msgs/msg/PlantState',
+    '/ehss/valve_command': 'ehss_msgs/msg/ValveCommand',
+    '/ehss/reference': 'ehss_msgs/msg/Reference',
+    '/ehss/controller_state': 'ehss_msgs/msg/ControllerState',
+    '/ehss/joint_states': 'sensor_msgs/msg/JointState',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+}
+
+BASELINE = r'''
+import sys, time, json, importlib
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.experimental import EventsExecutor
+topics = json.loads(sys.argv[1])
+rclpy.init()
+node = Node('raw_counter', namespace='/ehss')
+counts = {t: 0 for t in topics}
+def make(t):
+    def cb(data):
+        counts[t] += 1
+    return cb
+for t, ty in topics.items():
+    pkg, ns, name = ty.split('/')
+    cls = getattr(importlib.import_module(f'{pkg}.{ns}'), name)
+    node.create_subscription(cls, t, make(t), QoSProfile(depth=1000), raw=True)
+ex = EventsExecutor()
+ex.add_node(node)
+print('ready', flush=True)
+try:
+    while rclpy.ok():
+        ex.spin_once(timeout_sec=0.05)
+except BaseException:
+    pass
+print(json.dumps({'baseline': counts}), flush=True)
+'''
+
+
+def _messages():
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from ehss_msgs.msg import ControllerState, PlantState, Reference, ValveCommand
+
+    def make(k: int) -> dict:
+        cs = ControllerState(step=k, controller='backstepping', e1=1e-3 * k,
+                             estimate_names=['theta1', 'theta2', 'theta3', 'theta_d'],
+                             estimates=[0.1, 0.2, 0.3, 0.4])
+        js = JointState(name=['piston'], position=[0.1], velocity=[0.0], effort=[1.0])
+        c = Clock()
+        c.clock.nanosec = (k % 1000) * 1_000_000
+        return {'/ehss/plant_state': PlantState(step=k, position=0.1),
+                '/ehss/valve_command': ValveCommand(step=k, current=0.001),
+                '/ehss/reference': Reference(step=k, r=0.2, profile='step'),
+                '/ehss/controller_state': cs, '/ehss/joint_states': js, '/clock': c}
+    return make
+
+
+def _start(kind: str, env: dict, bag: Path, log: Path) -> subprocess.Popen:
+    if kind == 'recorder':
+        argv = [str(INSTALL / 'ehss_record' / 'lib' / 'ehss_record' / 'recorder'), '--ros-args',
+                '-p', f'output:={bag}', '-p', "plant_node:=''"]
+    else:
+        argv = [sys.executable, '-c', BASELINE, json.dumps(TOPICS)]
+    return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,  # noqa: SIM115
+                            start_new_session=True)
+
+
+def one(kind: str, rate: float, seconds: float, env: dict, tmp: Path, node, executor, make) -> dict:
+    """Publish at `rate` steps/s for `seconds` to a fresh receiver of `kind`; return its figures."""
+    from rclpy.qos import QoSProfile
+
+    from ehss_record.bag import message_class
+
+    bag = tmp / f'{kind}_{rate:g}_{time.monotonic_ns()}'
+    log = tmp / f'{bag.name}.log'
+    proc = _start(kind, env, bag, log)
+    pubs = {t: node.create_publisher(message_class(ty), t, QoSProfile(depth=1000))
+            for t, ty in TOPICS.items()}
+    try:
+        deadline = time.monotonic() + 30
+        want = 'ehss_recorder' if kind == 'recorder' else 'raw_counter'
+
+        def matched() -> bool:  # by node name: a just-stopped receiver may still be in the graph
+            return all(any(i.node_name == want for i in node.get_subscriptions_info_by_topic(t)) and
+                       p.get_subscription_count() >= 1 for t, p in pubs.items())
+
+        while time.monotonic() < deadline and not matched():
+            executor.spin_once(timeout_sec=0.02)
+        if not matched():
+            raise RuntimeError(f'{kind} did not subscribe: {log.read_text(errors="replace")[-2000:]}')
+        time.sleep(0.5)
+        ps = psutil.Process(proc.pid)
+        c0 = sum(ps.cpu_times()[:2])
+        n = int(rate * seconds)
+        t0 = time.perf_counter()
+        msgs = [make(k) for k in range(min(n, 1000))]
+        for k in range(n):
+            batch = msgs[k % len(msgs)]
+            for t, p in pubs.items():
+                p.publish(batch[t])
+            d = t0 + (k + 1) / rate - time.perf_counter()
+            if d > 0:
+                time.sleep(d)
+        pub_wall = time.perf_counter() - t0
+        time.sleep(1.0)
+        cpu = sum(ps.cpu_times()[:2]) - c0
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    finally:
+        for p in pubs.values():
+            node.destroy_publisher(p)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text(errors='replace')
+    sent = n * len(TOPICS)
+    if kind == 'recorder':
+        line = [ln for ln in text.splitlines() if ln.startswith('{"recorder":')][-1]
+        st = json.loads(line)['recorder']
+        got = st['messages']
+        lost = st['lost'] + st['step_gaps']
+        shutil.rmtree(bag, ignore_errors=True)
+    else:
+        line = [ln for ln in text.splitlines() if ln.startswith('{"baseline":')][-1]
+        got = sum(json.loads(line)['baseline'].values())
+        lost = sent - got
+    return {'sent': sent, 'received': got, 'lost': lost, 'cpu_s': cpu,
+            'cpu_us_per_msg': cpu / max(got, 1) * 1e6, 'cpu_percent': 100 * cpu / (pub_wall + 1.0),
+            'publish_rate_achieved': n / pub_wall}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--quick', action='store_true')
+    args = ap.parse_args()
+    repeats, seconds = (1, 2.0) if args.quick else (3, 4.0)
+    rates = [500.0, 1000.0, 2000.0]
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    env = dict(os.environ)
+    env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_LOCALHOST_ONLY': '1',
+                'PYTHONUNBUFFERED': '1'})
+    os.environ.update(env)
+    tmp = Path(tempfile.mkdtemp(prefix='ehss-bench-recorder-'))
+    rclpy.init()
+    node = Node('bench_pub', namespace='/ehss')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    make = _messages()
+    results = []
+    try:
+        for rate in rates:
+            runs = {'recorder': [], 'baseline': []}
+            for _ in range(repeats):
+                for kind in ('baseline', 'recorder'):
+                    runs[kind].append(one(kind, rate, seconds, env, tmp, node, executor, make))
+            med = {k: {f: float(np.median([r[f] for r in v])) for f in v[0]} for k, v in runs.items()}
+            results.append({'steps_per_s': rate, 'messages_per_s': rate * len(TOPICS), 'median': med,
+                            'runs': runs,
+                            'ratio_cpu_per_msg': med['recorder']['cpu_us_per_msg'] /
+                            max(med['baseline']['cpu_us_per_msg'], 1e-9)})
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f'{"steps/s":>8} {"msg/s":>7} | {"recorder rec/sent":>18} {"lost":>5} {"us/msg":>7} {"CPU%":>5} | '
+          f'{"raw sub rec/sent":>17} {"us/msg":>7} {"CPU%":>5} | {"ratio":>5}')
+    for r in results:
+        a, b = r['median']['recorder'], r['median']['baseline']
+        print(f'{r["steps_per_s"]:8.0f} {r["messages_per_s"]:7.0f} | {a["received"]:8.0f}/{a["sent"]:<9.0f} '
+              f'{a["lost"]:5.0f} {a["cpu_us_per_msg"]:7.1f} {a["cpu_percent"]:5.0f} | '
+              f'{b["received"]:7.0f}/{b["sent"]:<9.0f} {b["cpu_us_per_msg"]:7.1f} {b["cpu_percent"]:5.0f} | '
+              f'{r["ratio_cpu_per_msg"]:5.2f}')
+    out = ROOT / 'bench' / 'results' / 'recorder.json'
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({
+        'name': 'recorder', 'figure': 'recorder CPU per recorded message [us] vs raw rclpy subscription',
+        'repeats': repeats, 'seconds_per_run': seconds,
+        'machine': {'platform': platform.platform(), 'cpus': os.cpu_count(),
+                    'python': platform.python_version()},
+        'results': results}, indent=1) + '\n')
+    print(f'wrote {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
