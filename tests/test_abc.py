@@ -163,8 +163,10 @@ def test_early_stopping_target_patience_callback_and_stop():
     assert r.stop_reason == 'callback' and seen == [1, 2, 3, 4] and r.cycles == 4
     opt = ABC([0.0], [1.0], seed=0, colony_size=6, max_cycles=100)
     opt.tell(sphere(opt.ask()))
+    opt.ask()  # a pending batch that is never told (cancel during evaluation)
     opt.stop('cancelled')
     assert opt.done and opt.stop_reason == 'cancelled' and opt.ask().shape == (0, 1)
+    assert opt.evaluations == 3 and opt.result().stop_reason == 'cancelled'
 
 
 def test_nan_values_count_as_worst():

@@ -119,6 +119,8 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         assert not res[0].successful and 'fuzzy' in res[0].reason
         res = set_params(smc__phi=float('nan'))
         assert not res[0].successful and res[0].reason
+        res = set_params(reference='csv:/nonexistent/ref.csv')
+        assert not res[0].successful and 'ref.csv' in res[0].reason
         got = call_service(executor, get_cli,
                            GetParameters.Request(names=['backstepping.lambda', 'controller', 'pid.Kp']))
         assert _param_value(got.values[0]) == pytest.approx(5.0)
@@ -138,7 +140,10 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         cs[0] = u_before
         u_naive, _ = laws.control_step(laws.SMC, meas, ref, laws.gain_vector('smc'), cs,
                                        laws.nominal_vector(), dt)
+        k_gain = k_sw + N_SMC // 2
         for k in range(k_sw, k_sw + N_SMC):
+            if k == k_gain:   # a gain change of the active law is bumpless too
+                assert set_params(smc__lambda=40.0)[0].successful
             lockstep(k)
         assert spin_until(executor, lambda: k_sw in cstates, 5.0)
         assert cstates[k_sw].controller == 'smc' and cstates[k_sw - 1].controller == 'backstepping'
@@ -147,6 +152,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         typical = np.median(np.abs(np.diff(us[k_sw - 200:k_sw]))) + 1e-9
         assert naive_jump > 5e-5, naive_jump          # a cold switch would jump by > 10 % of u
         assert jump < 1e-3 * naive_jump + typical, (jump, naive_jump, typical)
+        assert abs(us[k_gain] - us[k_gain - 1]) < 1e-3 * naive_jump + typical
         # after the swap the loop stays bounded and near the reference
         pos = np.array([s[2] for s in xs])
         assert np.all(np.abs(pos[k_sw:] - 0.2) < 0.05)
@@ -232,3 +238,44 @@ def test_real_plant_and_controller_nodes_in_lockstep(ros_context):
     finally:
         ctrl_proc.stop()
         plant_proc.stop()
+
+
+def test_controller_node_with_realtime_plant(ros_context):
+    """Realtime plant (1 kHz wall clock, latest command held) + controller node: the loop closes over DDS.
+
+    PID is used because the paper's backstepping is not robust to the transport delay a realtime loop
+    adds (docs/controllers.md, "Transport delay"). No timing assertions: only that it tracks."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from ehss_msgs.msg import ControllerState, PlantState
+
+    context, executor = ros_context
+    node = rclpy.create_node('test_rt_observer', namespace='/ehss', context=context)
+    executor.add_node(node)
+    last: dict[str, object] = {}
+    applied: list[float] = []
+
+    def on_state(m: PlantState) -> None:
+        last['p'] = m
+        applied.append(abs(m.current))
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    sub_p = node.create_subscription(PlantState, 'plant_state', on_state, qos)
+    node.create_subscription(ControllerState, 'controller_state', lambda m: last.__setitem__('c', m), qos)
+    ctrl = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'controller:=pid'],
+                            lifetime=90.0)
+    plant = start_executable('ehss_plant', 'plant', [
+        '--ros-args', '-p', 'mode:=realtime', '-p', 'disturbance:=constant', '-p', 'dist_amplitude:=0.1',
+        '-p', 'publish_joint_states:=false'], lifetime=90.0)
+    try:
+        assert wait_for_match(executor, sub_p, 30.0), plant.output()
+        ok = spin_until(executor, lambda: 'p' in last and last['p'].time >= 4.0, 60.0)
+        assert ok, f'{plant.output()}\n{ctrl.output()}'
+        assert 'c' in last and last['c'].controller == 'pid'
+        assert abs(last['p'].position - 0.2) < 0.05, last['p'].position
+        # the plant applied the controller's commands (its watchdog may close the valve during a VM stall)
+        assert max(applied) > 0.0
+    finally:
+        plant.stop()
+        ctrl.stop()

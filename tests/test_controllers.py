@@ -144,6 +144,10 @@ def test_batch_equals_single_episodes_bit_for_bit():
         np.testing.assert_array_equal(one.position[0], batch.position[m])
         np.testing.assert_array_equal(one.u[0], batch.u[m])
     assert not np.array_equal(batch.position[0], batch.position[2])
+    lean = simulate_batch('smc', rows, plant=plant, reference='sine:0.05,1', duration=2.0, seeds=[1, 2, 3],
+                          record_estimates=False)
+    np.testing.assert_array_equal(lean.position, batch.position)
+    assert lean.estimates.shape == (3, 0, 1)
 
 
 def test_control_rates_change_plant_tick_and_hold():
@@ -153,6 +157,23 @@ def test_control_rates_change_plant_tick_and_hold():
     assert slow.ratio == 4 and slow.dt == pytest.approx(1e-3)
     u = slow.u[0, :-1].reshape(-1, 4)
     assert np.all(u == u[:, :1])  # zero-order hold over each control period
+
+
+def test_command_delay_holds_commands_in_flight():
+    from ehss_plant.model import run_ticks
+
+    plant = paper_step_plant()
+    d0 = simulate('pid', None, plant=plant, duration=3.0)
+    d1 = simulate('pid', None, plant=plant, duration=3.0, command_delay=1)
+    # with one period of delay the first tick runs on the initial command (0 A)
+    x1 = run_ticks(plant.initial_state(), np.zeros(1), 0.0, plant.pack(), np.zeros(1))[1]
+    assert d1.pressure[0, 1] == x1[0] and d0.pressure[0, 1] != x1[0]
+    # and the second tick on the command computed at tick 0
+    x2 = run_ticks(plant.initial_state(), np.array([0.0, d1.u[0, 0]]), 0.0, plant.pack(), np.zeros(2))[2]
+    np.testing.assert_array_equal(d1.pressure[0, 2], x2[0])
+    assert abs(d1.e1[0, -1]) < 0.01  # PID still tracks with the delay
+    with pytest.raises(ValueError):
+        simulate('pid', None, plant=plant, duration=0.1, command_delay=-1)
 
 
 def test_gain_table_is_consistent_and_checks_values():

@@ -28,7 +28,7 @@ from ehss_msgs.srv import GetPlantState, ResetPlant, SetPlantState, StepPlant
 from ehss_plant import model as m
 from ehss_plant.model import PlantParams
 from ehss_plant.scenario import draw_streams
-from rosutil import call_service, spin_until, start_executable, wait_for_match
+from rosutil import INSTALL, call_service, spin_until, start_executable, wait_for_match
 
 pytestmark = pytest.mark.ros
 
@@ -325,8 +325,10 @@ def test_shutdown_summary_lockstep(lockstep):
 
 def test_realtime_watchdog_resume_and_summary(context, tmp_path):
     summary = tmp_path / 'rt_summary.json'
-    args = ['--ros-args', *_ros_arg('watchdog_timeout', 0.1), *_ros_arg('diagnostics_period', 0.2),
-            *_ros_arg('summary_path', str(summary))]
+    params_file = INSTALL / 'ehss_plant' / 'share' / 'ehss_plant' / 'config' / 'plant.yaml'
+    assert params_file.is_file()
+    args = ['--ros-args', '--params-file', str(params_file), *_ros_arg('watchdog_timeout', 0.1),
+            *_ros_arg('diagnostics_period', 0.2), *_ros_arg('summary_path', str(summary))]
     proc = start_executable('ehss_plant', 'plant', args, lifetime=60.0)
     h = Harness(context, 'test_realtime_commander')
     try:
@@ -385,3 +387,41 @@ def test_invalid_startup_parameters_exit_with_reason(tmp_path):
     proc.stop()
     assert rc == 2 and 'B' in proc.output()
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+def test_in_process_composition_matches_model(ros_context):
+    """Plant + controller as two nodes in one process on one executor (PlantNode.spin_lockstep_in)."""
+    from rclpy.parameter import Parameter
+
+    from ehss_plant.plant_node import PlantNode
+    context, executor = ros_context
+    n = 200
+    plant = PlantNode(context=context, parameter_overrides=[
+        Parameter('mode', value='lockstep'), Parameter('max_steps', value=n),
+        Parameter('disturbance', value='sine'), Parameter('dist_amplitude', value=0.01)])
+    executor.add_node(plant)
+    ctl = Node('test_inproc_ctl', namespace='/ehss', context=context)
+    executor.add_node(ctl)
+    pub = ctl.create_publisher(ValveCommand, 'valve_command', QoSProfile(depth=10))
+    sent: dict[int, float] = {}
+    states: list[PlantState] = []
+
+    def answer(msg: PlantState) -> None:
+        states.append(msg)
+        u = 0.02 * (0.2 - msg.position)
+        sent[msg.step] = u
+        pub.publish(ValveCommand(step=msg.step, current=u))
+    ctl.create_subscription(PlantState, 'plant_state', answer, QoSProfile(depth=10))
+    t_end = time.monotonic() + 30.0
+    def done() -> bool:
+        return (plant.k >= n and not plant._waiting) or time.monotonic() > t_end
+    plant.spin_lockstep_in(executor, context, should_stop=done)
+    assert plant.k == n and plant.get_parameter('paused').value  # paused itself at max_steps
+    spin_until(executor, lambda: any(s.step == n for s in states), 5.0)
+    assert [s.step for s in states] == list(range(n + 1))
+    params = PlantParams(disturbance='sine', dist_amplitude=0.01)
+    X = m.run_ticks(params.initial_state(), np.array([sent[k] for k in range(n)]), 0.0, params.pack(),
+                    np.zeros(n))
+    assert states[-1].true_position == X[n, 2] and states[-1].true_position > 0.01
+    # the answer to the final step n arrives while paused: counted as stale, not integrated
+    assert spin_until(executor, lambda: plant.c['stale_commands'] >= 1, 5.0) and plant.k == n

@@ -87,6 +87,8 @@ def test_run_episode_model_equals_hil_and_records_a_bag(rig, ros_context, tmp_pa
     assert math.isfinite(h.objective) and h.objective > 0
     assert h.objective == pytest.approx(m.objective, rel=1e-9)  # same kernels on both sides
     assert list(h.metric_names)[:3] == ['rms_error', 'max_error', 'steady_state_error']
+    e = _episode(executor, run, evaluator='', **{**kw, 'controller': ''})  # hil, the node's present law
+    assert e.result.result == 1 and e.objective == h.objective
     from ehss_record.bag import BagReader
     counts: dict[str, int] = {}
     for msg in BagReader(bag).messages():

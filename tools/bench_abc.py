@@ -46,6 +46,7 @@ OURS = {
     'ehss gabc c50': dict(variant='gabc', colony_size=50),
     'ehss abc c20': dict(variant='abc', colony_size=20),
     'ehss abc c50': dict(variant='abc', colony_size=50),
+    'ehss abc c50 paper-phi': dict(variant='abc', colony_size=50, phi_paper=True),
 }
 PROJECT = 'ehss gabc c16'
 

@@ -238,7 +238,7 @@ def child_ping(duration: float, style: str) -> dict:
     return res
 
 
-def child_inproc(duration: float, what: str) -> dict:
+def child_inproc(duration: float, what: str, minimal: bool = False) -> dict:
     """Two nodes in one process on one EventsExecutor: plant + trivial controller, or raw ping-pong."""
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -261,7 +261,11 @@ def child_inproc(duration: float, what: str) -> dict:
     w = {}
     if what == 'plant':
         from ehss_plant.plant_node import PlantNode
-        plant = PlantNode(parameter_overrides=[Parameter('mode', value='lockstep')])
+        overrides = [Parameter('mode', value='lockstep')]
+        if minimal:  # plant_state only (no /clock, no joint_states)
+            overrides += [Parameter('publish_clock', value=False),
+                          Parameter('publish_joint_states', value=False)]
+        plant = PlantNode(parameter_overrides=overrides)
         ex.add_node(plant)
 
         def stop():
@@ -595,7 +599,7 @@ def main(argv: list[str] | None = None) -> int:
     fifo_args = ['-p', 'rt_sched_fifo:=true', '-p', 'rt_busy_wait_us:=100', '-p', 'rt_timer_slack_ns:=1']
     raw: dict[str, list[dict]] = {k: [] for k in (
         'rt_bare', 'rt_timer', 'rt_plant', 'rt_bare_fifo', 'rt_plant_fifo', 'ls_raw_exec', 'ls_raw_waitset',
-        'ls_plant', 'inproc_raw', 'inproc_plant')}
+        'ls_plant', 'inproc_raw', 'inproc_plant', 'inproc_plant_min')}
     for r in range(reps):
         print(f'repeat {r + 1}/{reps}: realtime', flush=True)
         raw['rt_bare'].append(run_child('rt-bare', duration=rt_d, fifo=False, busy_us=0, slack_ns=0))
@@ -609,6 +613,7 @@ def main(argv: list[str] | None = None) -> int:
         raw['ls_plant'].append(run_plant_lockstep(ls_d))
         raw['inproc_raw'].append(run_child('inproc', duration=ls_d, what='raw'))
         raw['inproc_plant'].append(run_child('inproc', duration=ls_d, what='plant'))
+        raw['inproc_plant_min'].append(run_child('inproc', duration=ls_d, what='plant', minimal=True))
     print('episodes', flush=True)
     ep = bench_episodes(reps, args.quick)
 
@@ -655,6 +660,9 @@ def main(argv: list[str] | None = None) -> int:
     add('two nodes in one process (plant + controller, EventsExecutor)', m['inproc_plant']['rate_hz'],
         'steps/s', 'raw in-process ping-pong, same executor', m['inproc_raw']['rate_hz'], 'value >= 20000',
         better='higher')
+    add('two nodes in one process, plant_state only (no /clock, joint_states)',
+        m['inproc_plant_min']['rate_hz'], 'steps/s', 'raw in-process ping-pong, same executor',
+        m['inproc_raw']['rate_hz'], 'value >= 20000', better='higher')
     add('20 s episode, jitted kernel', ep['episode_jit_s'], 's', 'solve_ivp DOP853 rtol 1e-10',
         ep['episode_solve_ivp_s'])
     add('20 s episode, jitted kernel vs plain Python RK4', ep['episode_jit_s'], 's', 'plain-Python RK4 loop',

@@ -50,7 +50,7 @@ from rclpy.qos import QoSProfile
 from rclpy.experimental import EventsExecutor
 topics = json.loads(sys.argv[1])
 rclpy.init()
-node = Node('raw_counter', namespace='/ehss')
+node = Node(sys.argv[2], namespace='/ehss')
 counts = {t: 0 for t in topics}
 def make(t):
     def cb(data):
@@ -92,12 +92,13 @@ def _messages():
     return make
 
 
-def _start(kind: str, env: dict, bag: Path, log: Path) -> subprocess.Popen:
+def _start(kind: str, env: dict, bag: Path, log: Path, name: str) -> subprocess.Popen:
     if kind == 'recorder':
         argv = [str(INSTALL / 'ehss_record' / 'lib' / 'ehss_record' / 'recorder'), '--ros-args',
-                '-p', f'output:={bag}', '-p', "plant_node:=''"]
+                '-r', f'__node:={name}', '-p', f'output:={bag}', '-p', "plant_node:=''",
+                '-p', f'executor:={os.environ.get("EHSS_RECORDER_EXECUTOR", "events")}']
     else:
-        argv = [sys.executable, '-c', BASELINE, json.dumps(TOPICS)]
+        argv = [sys.executable, '-c', BASELINE, json.dumps(TOPICS), name]
     return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,  # noqa: SIM115
                             start_new_session=True)
 
@@ -110,14 +111,13 @@ def one(kind: str, rate: float, seconds: float, env: dict, tmp: Path, node, exec
 
     bag = tmp / f'{kind}_{rate:g}_{time.monotonic_ns()}'
     log = tmp / f'{bag.name}.log'
-    proc = _start(kind, env, bag, log)
+    want = f'{kind}_{time.monotonic_ns()}'  # unique: a just-stopped receiver may linger in the graph
+    proc = _start(kind, env, bag, log, want)
     pubs = {t: node.create_publisher(message_class(ty), t, QoSProfile(depth=1000))
             for t, ty in TOPICS.items()}
     try:
         deadline = time.monotonic() + 30
-        want = 'ehss_recorder' if kind == 'recorder' else 'raw_counter'
-
-        def matched() -> bool:  # by node name: a just-stopped receiver may still be in the graph
+        def matched() -> bool:
             return all(any(i.node_name == want for i in node.get_subscriptions_info_by_topic(t)) and
                        p.get_subscription_count() >= 1 for t, p in pubs.items())
 
@@ -155,7 +155,7 @@ def one(kind: str, rate: float, seconds: float, env: dict, tmp: Path, node, exec
         line = [ln for ln in text.splitlines() if ln.startswith('{"recorder":')][-1]
         st = json.loads(line)['recorder']
         got = st['messages']
-        lost = st['lost'] + st['step_gaps']
+        lost = st['step_gaps']
         shutil.rmtree(bag, ignore_errors=True)
     else:
         line = [ln for ln in text.splitlines() if ln.startswith('{"baseline":')][-1]

@@ -74,6 +74,38 @@ def ivp_episode(gains_row: np.ndarray, duration: float, plant) -> tuple[float, f
     return float(objective(t, pos - ref[:, 0], U)), wall, nfev
 
 
+def table2(n: int, cycles: int) -> int:
+    """The paper's Table 2 analogue: n independent runs (seeds 1..n) per phi option, best of each."""
+    from ehss_tuner.objective import METRIC_NAMES
+    spec = EpisodeSpec(law='backstepping', plant=paper_step_plant(), duration=20.0, seed=0)
+    ev = ModelEvaluator(NAMES, spec)
+    rows = []
+    print(f'{"phi":>7s} {"seed":>4s} {"objective":>10s} {"lambda":>9s} {"gamma1":>10s} {"evals":>6s} '
+          f'{"rms_e":>8s} {"ss_e":>8s} {"sat":>6s} {"tv_u/s":>8s} {"wall":>6s}')
+    for phi_paper in (False, True):
+        for seed in range(1, n + 1):
+            t = time.perf_counter()
+            opt = ABC(LOWER, UPPER, seed=seed, colony_size=50, max_cycles=cycles, log_scale=[False, True],
+                      phi_paper=phi_paper)
+            res = opt.run(ev)
+            wall = time.perf_counter() - t
+            m = {k: float(v[0]) for k, v in ev.evaluate(res.x[None, :]).items()}
+            rows.append({'phi_paper': phi_paper, 'seed': seed, 'objective': res.f, 'lambda': float(res.x[0]),
+                         'gamma1': float(res.x[1]), 'evaluations': res.evaluations, 'wall_s': wall,
+                         'metrics': {k: m[k] for k in METRIC_NAMES}})
+            print(f'{"[0,1]" if phi_paper else "[-1,1]":>7s} {seed:4d} {res.f:10.6g} {res.x[0]:9.5f} '
+                  f'{res.x[1]:10.3g} {res.evaluations:6d} {m["rms_error"]:8.4g} '
+                  f'{m["steady_state_error"]:8.4g} '
+                  f'{m["saturation_fraction"]:6.3f} {m["tv_u_per_s"]:8.4g} {wall:6.1f}', flush=True)
+    out = ROOT / 'bench' / 'results' / 'tuner_table2.json'
+    out.parent.mkdir(parents=True, exist_ok=True)
+    date = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
+    out.write_text(json.dumps({'name': 'tuner_table2', 'date': date, 'machine': machine(), 'cycles': cycles,
+                               'rows': rows}, indent=1) + '\n')
+    print(f'wrote {out}')
+    return 0
+
+
 def machine() -> dict:
     cpu = ''
     try:
@@ -92,8 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--cycles', type=int, default=None)
     ap.add_argument('--ivp-seconds', type=float, default=1.0, help='simulated seconds timed with solve_ivp')
     ap.add_argument('--repeats', type=int, default=3, help='repeats of the per-phase timing')
+    ap.add_argument('--table2', type=int, default=0, metavar='N',
+                    help="instead: repeat the paper's run for seeds 1..N (canonical phi and the paper's phi) "
+                         'like its Table 2, write bench/results/tuner_table2.json')
     ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'tuner.json'))
     args = ap.parse_args(argv)
+    if args.table2:
+        return table2(args.table2, args.cycles or 100)
     cycles = args.cycles or (10 if args.quick else 100)
     plant = paper_step_plant()
     spec = EpisodeSpec(law='backstepping', plant=plant, duration=20.0, seed=0)

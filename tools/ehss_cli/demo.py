@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 INSTALL = ROOT / 'ros2_ws' / 'install'
 CONTAINMENT = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_LOCALHOST_ONLY': '1'}
 NS = '/ehss'
+QOS_DEPTH = 1000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -192,7 +193,7 @@ def _fmt(v, spec: str = '.3g', unit: str = '') -> str:
 
 
 def format_summary(args: argparse.Namespace, mode: str, sc: dict, pl: dict, rc: dict, t_run: float,
-                   rs_text: str, bag: Path, png: Path, logs: Path, n_messages: int) -> list[str]:
+                   rs_text: str, bag: Path, png: Path, logs: Path, n_messages: int, info: dict) -> list[str]:
     """The one-screen summary of a demo run."""
     f = _fmt
     g = pl.get
@@ -228,8 +229,10 @@ def format_summary(args: argparse.Namespace, mode: str, sc: dict, pl: dict, rc: 
             f"                      timeouts {g('lockstep_timeouts', 'n/a')}, bad commands "
             f"{g('bad_commands', 'n/a')}, plant CPU {f(g('cpu_percent'), '.0f')} %")
     lines += [
-        f"recorder              {rc.get('messages', n_messages)} messages, lost {rc.get('lost', 'n/a')}, "
-        f"step gaps {rc.get('step_gaps', 'n/a')}",
+        f"recorder              {rc.get('messages', n_messages)} messages, "
+        f"{rc.get('step_gaps', 'n/a')} lost (step gaps); for the score {info.get('interpolated_states', 0)} "
+        f"states interpolated, {info.get('filled_references', 0)} references and "
+        f"{info.get('filled_commands', 0)} commands held",
         f"re-simulation         {rs_text}",
         f"bag                   {bag}",
         f"figure                {png}",
@@ -269,13 +272,15 @@ def run(args: argparse.Namespace) -> int:
     print(f'ehss demo: {mode}, controller {args.controller}, d = {args.disturbance} m/s, '
           f'{args.duration:g} s at 1 kHz (ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}); output {out}', flush=True)
 
+    # deep publisher queues: a reliable keep-last writer drops what the recorder has not taken yet
+    # once `depth` samples are queued, so depth 10 loses data whenever the recorder stalls > 10 ms
     plant_args = ['-p', f'mode:={mode}', '-p', 'disturbance:=constant',
-                  '-p', f'dist_amplitude:={args.disturbance}']
+                  '-p', f'dist_amplitude:={args.disturbance}', '-p', f'qos_depth:={QOS_DEPTH}']
     if mode == 'lockstep':
         plant_args += ['-p', 'paused:=true', '-p', f'max_steps:={n_steps}']
     for p in args.plant_param:
         plant_args += ['-p', p]
-    ctrl_args = ['-p', f'controller:={args.controller}']
+    ctrl_args = ['-p', f'controller:={args.controller}', '-p', f'qos_depth:={QOS_DEPTH}']
     if args.reference:
         ctrl_args += ['-p', f'reference:={args.reference}']
     for p in args.controller_param:
@@ -310,7 +315,12 @@ def run(args: argparse.Namespace) -> int:
                                    f'within {timeout:.0f} s')
         else:
             print(f'  running {args.duration:g} s in real time ...', flush=True)
-            orch.spin_until(lambda: time.monotonic() - t0 >= args.duration + 0.3, args.duration + 5, procs)
+            orch.step = -1
+            # until the plant reports step N (a loaded machine may run slower than the wall clock)
+            if not orch.spin_until(lambda: time.monotonic() - t0 >= args.duration and orch.step >= n_steps,
+                                   timeout, procs):
+                raise RuntimeError(f'the realtime plant reached step {orch.step} of {n_steps} '
+                                   f'within {timeout:.0f} s')
         t_run = time.monotonic() - t0
         orch.spin_until(lambda: False, 0.3, procs)  # last messages reach the recorder
     except (RuntimeError, KeyboardInterrupt) as exc:
@@ -343,7 +353,8 @@ def run(args: argparse.Namespace) -> int:
     meta = read_metadata(bag)
     pl = summaries['plant'] or {}
     rc = summaries['recorder'] or {}
-    lines = format_summary(args, mode, sc, pl, rc, t_run, rs_text, bag, png, logs, meta['message_count'])
+    lines = format_summary(args, mode, sc, pl, rc, t_run, rs_text, bag, png, logs, meta['message_count'],
+                           rows[0]['info'])
     text = '\n'.join(lines)
     print(text)
     (out / 'summary.txt').write_text(text.strip() + '\n')

@@ -100,7 +100,8 @@ def make_report(bags: list[Path], labels: list[str], output: Path | None, title:
     from ehss_record.traces import load_traces, score
 
     traces = [load_traces(b, labels[i] if i < len(labels) else None, duration) for i, b in enumerate(bags)]
-    rows = [{'label': tr.label, 'bag': str(b), 'controller': tr.controller, 'score': score(tr)}
+    rows = [{'label': tr.label, 'bag': str(b), 'controller': tr.controller, 'score': score(tr),
+             'info': tr.info}
             for tr, b in zip(traces, bags, strict=True)]
     if output is None:
         output = (bags[0] if bags[0].is_dir() else bags[0].parent) / 'plot.png'

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -74,7 +75,7 @@ class Traces:
 def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: np.ndarray, x0: np.ndarray,
                ref: np.ndarray, D: np.ndarray, noise: np.ndarray, ratio: int, dt: float, slots: np.ndarray,
                pos: np.ndarray, vel: np.ndarray, prs: np.ndarray, U: np.ndarray, UU: np.ndarray,
-               EST: np.ndarray, div: np.ndarray) -> None:
+               EST: np.ndarray, div: np.ndarray, rec_est: bool, delay: int) -> None:
     n_ep = G.shape[0]
     n1 = ref.shape[0]
     nn = noise.shape[1]
@@ -87,6 +88,9 @@ def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: 
         meas = np.empty(3)
         u = cs[C_U_PREV]
         uu = u
+        ring = np.full(delay + 1, u)   # commands in flight (transport delay of `delay` control periods)
+        n_ctl = 0
+        u_apply = u
         dead = False
         for k in range(n1):
             if dead:
@@ -95,8 +99,9 @@ def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: 
                 prs[m, k] = math.nan
                 U[m, k] = math.nan
                 UU[m, k] = math.nan
-                for j in range(slots.shape[0]):
-                    EST[m, k, j] = math.nan
+                if rec_est:
+                    for j in range(slots.shape[0]):
+                        EST[m, k, j] = math.nan
                 continue
             a, b, c = measure(x, noise[m, k % nn], p)
             meas[0] = a
@@ -104,19 +109,36 @@ def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: 
             meas[2] = c
             if k % ratio == 0:
                 u, uu = laws.control_step(law, meas, ref[k], g, cs, nominal, dtc)
+                ring[n_ctl % (delay + 1)] = u
+                n_ctl += 1
+                u_apply = ring[n_ctl % (delay + 1)] if delay > 0 else u
             pos[m, k] = a
             vel[m, k] = b
             prs[m, k] = c
             U[m, k] = u
             UU[m, k] = uu
-            for j in range(slots.shape[0]):
-                EST[m, k, j] = cs[slots[j]]
+            if rec_est:
+                for j in range(slots.shape[0]):
+                    EST[m, k, j] = cs[slots[j]]
             if k + 1 < n1:
-                x = plant_tick(x, u, k * dt, p, D[m, k % nd])
+                x = plant_tick(x, u_apply, k * dt, p, D[m, k % nd])
                 if not (math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])) \
                         or abs(x[2]) > 100.0:
                     dead = True
                     div[m] = True
+
+
+def _refresh_jit_cache() -> None:
+    import ehss_plant.model as plant_model
+
+    from . import _jitcache
+
+    here = Path(__file__).resolve()
+    deps = [here, Path(plant_model.__file__), *(here.parent / 'laws').glob('*.py')]
+    _jitcache.refresh([_run_batch], deps, 'closed_loop')
+
+
+_refresh_jit_cache()
 
 
 def _plant_for_rate(plant: PlantParams, control_rate_hz: float) -> tuple[PlantParams, int]:
@@ -133,14 +155,19 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
                    reference: ReferenceSpec | str | None = None, duration: float = 20.0,
                    control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
                    nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
-                   cstate0: np.ndarray | None = None, n_episodes: int | None = None) -> Traces:
+                   cstate0: np.ndarray | None = None, n_episodes: int | None = None,
+                   record_estimates: bool = True, command_delay: int = 0) -> Traces:
     """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
 
     gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
     plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
     pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
     (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
-    (scenario random streams) or one for all. Returns ``Traces`` at the plant tick."""
+    (scenario random streams) or one for all. record_estimates=False skips the (N, n+1, E) estimate traces
+    (``Traces.estimates`` is then (N, 0, E)): less memory traffic for the tuner. command_delay: transport
+    delay of the command in control periods (0 = lockstep; 1 = what a realtime plant that applies the latest
+    command at its next tick sees); ``Traces.u`` stays the command as computed. Returns ``Traces`` at the
+    plant tick."""
     lid = laws.law_id(law)
     name = laws.law_name(lid)
     if gains is None or isinstance(gains, dict):
@@ -155,6 +182,8 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
         G = np.repeat(G, n_ep, axis=0)
     if seeds_arr.size == 1 and n_ep > 1:
         seeds_arr = np.repeat(seeds_arr, n_ep)
+    if int(command_delay) < 0:
+        raise ValueError('command_delay must be >= 0 control periods')
     if G.shape[0] != n_ep or seeds_arr.size != n_ep:
         raise ValueError(f'gains ({G.shape[0]}) and seeds ({seeds_arr.size}) must have one row per episode')
     G = np.ascontiguousarray(G)
@@ -185,10 +214,10 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
     slots = np.array(laws.ESTIMATE_SLOTS[name], dtype=np.int64)
     shape = (n_ep, n + 1)
     pos, vel, prs, U, UU = (np.empty(shape) for _ in range(5))
-    EST = np.empty((n_ep, n + 1, slots.size))
+    EST = np.empty((n_ep, n + 1 if record_estimates else 0, slots.size))
     div = np.zeros(n_ep, dtype=np.bool_)
     _run_batch(lid, G, C0, nominal, p, plant.initial_state(), ref, D, noise, ratio, plant.dt, slots,
-               pos, vel, prs, U, UU, EST, div)
+               pos, vel, prs, U, UU, EST, div, bool(record_estimates), int(command_delay))
     lim = float(nominal[laws.common.N_UMAX])
     sat = (np.abs(UU) > lim) if lim > 0 else np.zeros(shape, dtype=bool)
     return Traces(t, ref4, pos, vel, prs, U, UU, sat, EST, laws.ESTIMATE_NAMES[name], div, name, G,

@@ -8,8 +8,8 @@ Thin wrapper around ``ehss_controller.laws`` (the same jitted ``control_step`` t
 - parameter ``controller`` (backstepping | smc | pid) swaps the law at run time without a jump in u
   (``laws.bumpless_init``: the new law starts from the present output and state).
 - every gain is a declared parameter ``<law>.<gain>`` with range and description from ``laws.GAIN_TABLE``;
-  settable at run time and from a YAML params file (config/controller.yaml); invalid values are refused
-  with a reason and the old value kept.
+  settable at run time (a change of the active law's gain is also applied bumplessly) and from a YAML
+  params file (config/controller.yaml); invalid values are refused with a reason and the old value kept.
 - service ``ehss_controller/reset`` (std_srvs/Trigger) clears adaptive estimates and integrators.
 """
 from __future__ import annotations
@@ -87,10 +87,14 @@ class ControllerNode(Node):
             raise ValueError(f'unknown controller {law!r}; expected one of {sorted(laws.LAW_IDS)}')
         self._law = law
         self._pending_law: str | None = None
+        self._gain_changed = False   # a gain of the active law changed: re-init bumplessly
         self._spec = ReferenceSpec.parse(self.get_parameter('reference').value)
+        evaluate_one(self._spec, 0.0)  # fail at start-up, not in the first callback, on a bad CSV
         self._nominal = laws.nominal_vector(current_limit=float(self.get_parameter('current_limit').value))
         self._cstate = {name: laws.init_cstate() for name in laws.LAW_IDS}
         self._u_last = 0.0
+        self._dt_fallback = float(self.get_parameter('dt').value)
+        self._bumpless_tau = float(self.get_parameter('bumpless_tau').value)
         self._last_time: float | None = None
         self._meas = np.zeros(3)
         self._ref = np.zeros(4)
@@ -121,8 +125,8 @@ class ControllerNode(Node):
                         f'unknown controller {value!r}; expected one of {sorted(laws.LAW_IDS)}'))
             elif name == 'reference':
                 try:
-                    ReferenceSpec.parse(str(value))
-                except (ValueError, FileNotFoundError) as exc:
+                    evaluate_one(ReferenceSpec.parse(str(value)), 0.0)   # also loads a CSV file
+                except (ValueError, OSError) as exc:
                     return SetParametersResult(successful=False, reason=f'bad reference: {exc}')
             elif '.' in name and name.split('.', 1)[0] in laws.GAIN_TABLE:
                 law, gname = name.split('.', 1)
@@ -146,9 +150,15 @@ class ControllerNode(Node):
                 self._spec = ReferenceSpec.parse(str(value))
             elif name == 'current_limit':
                 self._nominal[N_UMAX] = float(value)
+            elif name == 'dt':
+                self._dt_fallback = float(value)
+            elif name == 'bumpless_tau':
+                self._bumpless_tau = float(value)
             elif '.' in name and name.split('.', 1)[0] in laws.GAIN_TABLE:
                 law, gname = name.split('.', 1)
                 self._gains[law][laws.gain_names(law).index(gname)] = float(value)
+                if law == self._law:
+                    self._gain_changed = True
         return SetParametersResult(successful=True)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -162,7 +172,7 @@ class ControllerNode(Node):
     # ---- control ----------------------------------------------------------------------------------
     def _on_plant_state(self, msg: PlantState) -> None:
         t = float(msg.time)
-        dt = float(self.get_parameter('dt').value)
+        dt = self._dt_fallback
         if self._last_time is not None and 0.0 < t - self._last_time <= 1.0:
             dt = t - self._last_time
         self._last_time = t
@@ -175,10 +185,15 @@ class ControllerNode(Node):
             new = self._pending_law
             self._pending_law = None
             laws.bumpless_init(laws.LAW_IDS[new], self._meas, self._ref, self._gains[new], self._cstate[new],
-                               self._nominal, self._u_last, float(self.get_parameter('bumpless_tau').value))
+                               self._nominal, self._u_last, self._bumpless_tau)
             self.get_logger().info(
                 f'switched {self._law} -> {new} at step {msg.step} (u = {self._u_last:.6g} A)')
             self._law = new
+            self._gain_changed = False
+        elif self._gain_changed:
+            self._gain_changed = False
+            laws.bumpless_init(laws.LAW_IDS[self._law], self._meas, self._ref, self._gains[self._law],
+                               self._cstate[self._law], self._nominal, self._u_last, self._bumpless_tau)
         cs = self._cstate[self._law]
         u, u_unl = laws.control_step(laws.LAW_IDS[self._law], self._meas, self._ref, self._gains[self._law],
                                      cs, self._nominal, dt)
@@ -214,18 +229,21 @@ class ControllerNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Start the node (``ros2 run ehss_controller controller [--ros-args ...]``)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
     rclpy.init(args=argv if argv is not None else sys.argv)
     node = None
     try:
         node = ControllerNode()
-        from rclpy.executors import SingleThreadedExecutor
-
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # a callback interrupted by SIGINT/SIGTERM publishes on a dead context
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

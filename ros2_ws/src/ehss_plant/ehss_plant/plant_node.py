@@ -26,7 +26,6 @@ import time
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
@@ -76,10 +75,6 @@ def _descriptor(spec: Spec) -> ParameterDescriptor:
         d.additional_constraints = (d.additional_constraints + '; ' if d.additional_constraints else '') + \
             'start-up only'
     return d
-
-
-def _stamp(ns: int) -> TimeMsg:
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class _Stats:
@@ -234,7 +229,8 @@ class PlantNode(Node):
         pos, vel, prs, acc, d, beta, b, bm = m.observe(t, x, self.p, self._streams.noise(k),
                                                        self._streams.d_rand(k))
         s = self._state_msg
-        s.header.stamp = _stamp(k * self.dt_ns)
+        ns = k * self.dt_ns
+        s.header.stamp.sec, s.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
         s.step = k
         s.time = t
         s.position, s.velocity, s.load_pressure, s.acceleration = pos, vel, prs, acc
@@ -250,11 +246,12 @@ class PlantNode(Node):
         s = self._fill_state()
         self.pub_state.publish(s)
         if self.pub_clock is not None and self._cfg['publish_clock']:
-            self._clock_msg.clock = s.header.stamp
+            c = self._clock_msg.clock
+            c.sec, c.nanosec = s.header.stamp.sec, s.header.stamp.nanosec
             self.pub_clock.publish(self._clock_msg)
         if self._cfg['publish_joint_states']:
             j = self._joint_msg
-            j.header.stamp = s.header.stamp
+            j.header.stamp.sec, j.header.stamp.nanosec = s.header.stamp.sec, s.header.stamp.nanosec
             j.position[0] = s.position
             j.velocity[0] = s.velocity
             j.effort[0] = self.params.S * s.load_pressure

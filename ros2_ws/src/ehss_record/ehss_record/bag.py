@@ -134,8 +134,9 @@ class QosSpec:
                    pname(profile.liveliness), ns(profile.liveliness_lease_duration),
                    bool(profile.avoid_ros_namespace_conventions))
 
-    def to_rclpy(self) -> Any:
-        """An ``rclpy.qos.QoSProfile`` for publishing with this profile (replay)."""
+    def to_rclpy(self, default_depth: int = 1000) -> Any:
+        """An ``rclpy.qos.QoSProfile`` for publishing with this profile (replay). Profiles learnt
+        from the graph carry no history (``unknown``, depth 0): those get keep-last ``default_depth``."""
         from rclpy.duration import Duration
         from rclpy.qos import (
             DurabilityPolicy,
@@ -150,7 +151,7 @@ class QosSpec:
 
         kw: dict[str, Any] = {
             'history': pol(HistoryPolicy, self.history, 'keep_last'),
-            'depth': max(1, int(self.depth)),
+            'depth': int(self.depth) if self.depth > 0 and self.history != 'unknown' else default_depth,
             'reliability': pol(ReliabilityPolicy, self.reliability, 'reliable'),
             'durability': pol(DurabilityPolicy, self.durability, 'volatile'),
             'liveliness': pol(LivelinessPolicy, self.liveliness, 'automatic'),

@@ -4,8 +4,9 @@ the tuner for confirmation episodes and by ``tools/ehss demo``).
 
 Subscriptions are made when a topic's first publisher appears, with the publishers' QoS
 (best-effort if any publisher is, so nothing is refused) and ``raw=True`` (the bytes go to the bag
-untouched but trimmed to their exact CDR length). Lost messages are counted two ways: the DDS
-message-lost event and, for ehss_msgs types with a ``step`` field, gaps in the step sequence.
+untouched but trimmed to their exact CDR length). Lost messages are found, for ehss_msgs types with a
+``step`` field, as gaps in the step sequence (``step_gaps``); ``received`` per topic can be compared with
+what the publisher sent.
 
 Parameters (see docs/recording.md): ``output`` bag folder, ``topics`` (names, relative ones resolved
 in the node's namespace; default: everything the lab publishes), ``all_topics``, ``compression``,
@@ -58,7 +59,6 @@ class TopicStats:
 
     type: str
     received: int = 0
-    lost_events: int = 0   #: DDS message-lost event total
     step_gaps: int = 0     #: missing steps between consecutive messages (ehss_msgs step types)
     repeats: int = 0       #: messages whose step did not increase (e.g. after a reset)
     last_step: int = -1
@@ -175,7 +175,6 @@ class BagRecorder:
         self._param_future = self._param_client.get_parameters(names, done)
 
     def _subscribe(self, name: str, type_name: str, pubs: list[Any]) -> None:
-        from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         offered = [QosSpec.from_rclpy(p.qos_profile) for p in pubs]
@@ -193,13 +192,9 @@ class BagRecorder:
             self._subs[name] = None
             return
         st = self.stats[name] = TopicStats(type_name)
-
-        def lost(info: Any, st: TopicStats = st) -> None:
-            st.lost_events = int(info.total_count)
-
-        self._subs[name] = self.node.create_subscription(
-            cls, name, self._callback(name, st), qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=lost, use_default_callbacks=False))
+        # no event callbacks: with the EventsExecutor a message-lost event handler can hang in
+        # take_data (seen here under load); losses are found from step gaps instead
+        self._subs[name] = self.node.create_subscription(cls, name, self._callback(name, st), qos, raw=True)
 
     def _callback(self, name: str, st: TopicStats):
         write = self.writer.write
@@ -240,7 +235,6 @@ class BagRecorder:
         return {
             'path': str(self.path),
             'messages': self.writer.message_count,
-            'lost': sum(s.lost_events for s in self.stats.values()),
             'step_gaps': sum(s.step_gaps for s in self.stats.values()),
             'wall_time': round(time.monotonic() - self.started, 3),
             'error': self.error,
@@ -286,6 +280,8 @@ def _declare(node: Any) -> dict[str, Any]:
         'overwrite': d('overwrite', False, 'replace an existing bag folder'),
         'duration': d('duration', 0.0, 'stop after this many seconds [s] (0: until SIGINT/SIGTERM)'),
         'queue_depth': d('queue_depth', 1000, 'subscription queue depth (keep-last)'),
+        'executor': d('executor', 'events', 'events (rclpy EventsExecutor, least CPU) | single '
+                      '(SingleThreadedExecutor)'),
         'plant_node': d('plant_node', 'ehss_plant', 'plant node whose model parameters are stored in '
                         'the bag for re-simulation (empty: none)'),
     }
@@ -296,6 +292,8 @@ def _declare(node: Any) -> dict[str, Any]:
         errors.append(f"chunk_interval must be > 0 s, not {p['chunk_interval']}")
     if p['chunk_size'] < 1024:
         errors.append(f"chunk_size must be >= 1024 bytes, not {p['chunk_size']}")
+    if p['executor'] not in ('events', 'single'):
+        errors.append(f"executor must be events or single, not {p['executor']!r}")
     if p['duration'] < 0:
         errors.append(f"duration must be >= 0 s, not {p['duration']}")
     if p['queue_depth'] < 1:
@@ -311,10 +309,14 @@ def _declare(node: Any) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the recorder node until SIGINT/SIGTERM (or ``duration``), then finalise the bag."""
+    import faulthandler
+    import signal
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack
     rclpy.init(args=argv if argv is not None else sys.argv)
     node = Node('ehss_recorder', namespace='/ehss')
     rec = None
@@ -333,10 +335,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         node.get_logger().info(f'recording {sorted(rec.wanted)} to {rec.path}')
         print(json.dumps({'recorder_ready': str(rec.path)}), flush=True)
-        try:
+        if p['executor'] == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
-        except ImportError:  # pragma: no cover
+        else:
             from rclpy.executors import SingleThreadedExecutor
             executor = SingleThreadedExecutor()
         executor.add_node(node)

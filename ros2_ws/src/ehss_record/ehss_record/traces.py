@@ -7,6 +7,8 @@ objective of eq. (5.1) and the metrics with ``ehss_tuner.objective`` (the tuner'
 
 Conventions: t = (step - first step) * dt with dt from the recorded plant times; e1 = true (noise-free)
 position - r, the tracking error the paper plots; u = the commanded valve current of valve_command.
+Steps whose reference or command message was lost take the previous value (both are held signals);
+plant states lost are interpolated between their neighbours; ``Traces.info`` counts all of them.
 """
 
 from __future__ import annotations
@@ -50,6 +52,21 @@ def _last_episode(steps: np.ndarray) -> int:
     return int(drops[-1] + 1) if drops.size else 0
 
 
+def _hold_fill(v: np.ndarray) -> tuple[np.ndarray, int]:
+    """NaNs replaced by the previous value (the first by the next): lost messages of a
+    zero-order-hold signal. Returns the array and how many values were filled."""
+    v = np.asarray(v, dtype=float).copy()
+    bad = np.isnan(v)
+    n = int(bad.sum())
+    if n and n < v.size:
+        idx = np.where(~bad, np.arange(v.size), 0)
+        np.maximum.accumulate(idx, out=idx)
+        first_good = int(np.argmax(~bad))
+        idx[:first_good] = first_good
+        v = v[idx]
+    return v, n
+
+
 def load_traces(path: str | os.PathLike, label: str | None = None, duration: float | None = None) -> Traces:
     """Traces of the last episode recorded in a bag (only t <= ``duration`` if given)."""
     reader = BagReader(path)
@@ -75,6 +92,12 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
     steps, first_idx = np.unique(ps['step'][::-1], return_index=True)
     idx = len(ps['step']) - 1 - first_idx
     ps = {k: v[idx] for k, v in ps.items()}
+    # plant states lost in transport: put them back on the step grid, interpolated (counted in info)
+    full = np.arange(int(steps[0]), int(steps[-1]) + 1)
+    missing_states = int(full.size - steps.size)
+    if missing_states:
+        ps = {k: (full if k == 'step' else np.interp(full, steps, v.astype(float))) for k, v in ps.items()}
+        steps = full
 
     def per_step(name: str, fld: str, default: float = np.nan) -> np.ndarray:
         c = cols[name]
@@ -99,9 +122,8 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
     first = int(np.nonzero(have_cmd)[0][0])
     sl = slice(first, last + 1)
     steps_k = steps[sl]
-    u = u[sl]
-    u = np.where(np.isnan(u), 0.0, u)
-    r = per_step('reference', 'r')[sl]
+    u, n_u = _hold_fill(u[sl])
+    r, n_r = _hold_fill(per_step('reference', 'r')[sl])
     sat = per_step('controller_state', 'saturated')[sl] if cols['controller_state']['step'] else None
     ctrl_names = [c for c in cols['controller_state']['controller'] if c]
     controller = ctrl_names[-1] if ctrl_names else ''
@@ -121,16 +143,16 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
                   controller=controller, step=steps_k, t=t, position=ps['position'][sl].astype(float),
                   true_position=true_pos, r=r,
                   u=u, e1=e1, saturated=None if sat is None else np.nan_to_num(sat).astype(bool), dt=dt,
-                  info={'missing_references': int(np.isnan(r).sum()), 'steps': int(steps_k.size)})
+                  info={'filled_commands': n_u, 'filled_references': n_r, 'steps': int(steps_k.size),
+                        'interpolated_states': missing_states})
 
 
 def score(tr: Traces) -> dict[str, float]:
     """Objective (eq. 5.1, 0.01 s samples of e1^2 + u^2) and metrics via ehss_tuner.objective."""
     from ehss_tuner import objective as obj
 
-    ok = ~np.isnan(tr.r)
-    if not ok.all():
-        raise BagError(f'{tr.path}: {int((~ok).sum())} steps have no recorded reference')
+    if np.isnan(tr.r).all():
+        raise BagError(f'{tr.path}: the bag holds no reference for this run')
     m = obj.metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated)
     out = {'objective': float(obj.objective(tr.t, tr.e1, tr.u))}
     out.update({k: float(v) for k, v in m.items()})

@@ -275,10 +275,9 @@ class ABC:
         return self.to_natural(self._X), self._f.copy(), self._trial.copy()
 
     def stop(self, reason: str = 'stopped') -> None:
-        """Request a stop: the run ends at the next ask()/tell() boundary (a pending batch may be told)."""
+        """End the run now (e.g. cancel); a pending, not yet told batch is dropped and not counted."""
         self._stop_requested = reason or 'stopped'
-        if self._pending is None:
-            self._finish(self._stop_requested)
+        self._finish(self._stop_requested)
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> np.ndarray:

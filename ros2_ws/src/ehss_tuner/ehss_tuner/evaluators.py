@@ -291,6 +291,7 @@ class HilEvaluator:
         self.cli_ctrl_set = n.create_client(SetParameters, f'{ns}/ehss_controller/set_parameters')
         self.cli_plant_set = n.create_client(SetParameters, f'{ns}/ehss_plant/set_parameters')
         self.cli_plant_get = n.create_client(GetParameters, f'{ns}/ehss_plant/get_parameters')
+        self.cli_ctrl_get = None
         self.cli_ctrl_reset = n.create_client(Trigger, f'{ns}/ehss_controller/reset')
         self.cli_plant_reset = n.create_client(ResetPlant, f'{ns}/ehss_plant/reset')
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
@@ -362,6 +363,16 @@ class HilEvaluator:
         req = self._GetParameters.Request(names=names)
         res = self._call(self.cli_plant_get, req, 'read plant parameters')
         return {k: parameter_value_to_python(v) for k, v in zip(names, res.values, strict=True)}
+
+    def controller_law(self) -> str:
+        """The controller node's present law (its ``controller`` parameter)."""
+        from rclpy.parameter import parameter_value_to_python
+        if self.cli_ctrl_get is None:
+            self.cli_ctrl_get = self.node.create_client(self._GetParameters,
+                                                        f'{self._ns}/ehss_controller/get_parameters')
+        req = self._GetParameters.Request(names=['controller'])
+        res = self._call(self.cli_ctrl_get, req, 'read controller')
+        return str(parameter_value_to_python(res.values[0]))
 
     # ----------------------------------------------------------------- episodes
     def run_episode(self, gains: Sequence[float], *, seed: int | None = None, record_path: str = '',

@@ -182,6 +182,16 @@ class TunerNode(Node):
         t0 = time.perf_counter()
         evaluator = req.evaluator or 'hil'
         controller = req.controller or 'backstepping'
+        if not req.controller and evaluator == 'hil':  # empty: the controller node's present law
+            probe = self._hil_evaluator([], EpisodeSpec())
+            try:
+                controller = probe.controller_law()
+            except EpisodeError as exc:
+                resp.result = Result(result=Result.RESULT_OPERATION_FAILED, error_message=str(exc))
+                resp.objective = math.nan
+                return resp
+            finally:
+                probe.close()
         code, why = self._validate_common(controller, req.gain_names, float(req.duration), evaluator)
         if code == Result.RESULT_OK:
             why = validate_gains(controller, list(req.gain_names), list(req.gain_values)) or ''

@@ -134,3 +134,18 @@ def estimates(law: str | int, cstate: np.ndarray) -> tuple[tuple[str, ...], np.n
     """(names, values) of the law's logged internal states (adaptive estimates / integrator / surface)."""
     name = law_name(law)
     return ESTIMATE_NAMES[name], cstate[list(ESTIMATE_SLOTS[name])].copy()
+
+
+def _refresh_jit_cache() -> None:
+    """Recompile cached kernels when any law source changed (numba only checks a function's own file)."""
+    import sys
+    from pathlib import Path
+
+    from .._jitcache import jitted_in, refresh
+
+    here = Path(__file__).resolve().parent
+    mods = [m for name, m in sys.modules.items() if name.startswith(__name__ + '.') or name == __name__]
+    refresh(jitted_in(*mods), here.glob('*.py'), 'laws')
+
+
+_refresh_jit_cache()

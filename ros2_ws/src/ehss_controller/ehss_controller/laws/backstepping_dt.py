@@ -1,22 +1,21 @@
 """Adaptive backstepping that works at a 1 kHz zero-order-hold loop (law id 3, ``backstepping_dt``).
 
-Derivation and design reasons: docs/backstepping-1khz.md. In short (units m, m/s, m/s^2; eqs. Dn there):
+Derivation and design reasons: docs/backstepping-1khz.md (equations Dn). In short (units m, m/s, m/s^2):
 
-- errors in physical coordinates, all poles of the error system chosen by c1, c2, c3 [1/s] well inside the
-  1 kHz Nyquist band (c T << 1), instead of the paper's surface whose alpha6 = 1/lambda^4 hides a pole at
-  ~ -lambda^4 (eq. D1);
-- step 1: z1 = xi1 - r, bounded virtual velocity alpha1 = r_dot - d_hat - v_max tanh(c1 z1 / v_max) (D3),
-  with d_hat the estimate of the velocity-level disturbance d;
-- step 2: z2 = xi2 - alpha1, virtual acceleration alpha2 = alpha1_dot - z1 - c2 z2 (D5), computed
-  analytically from measured states (no numerical differentiation);
-- step 3: z3 = a_hat - alpha2 with a_hat = (S xi3 - b0 xi2 - kl xi1)/mt - theta_hat . psi(xi) the estimated
-  acceleration; the valve current cancels the known hydraulics and places
-  z3_dot = -z2 - c3 z3 - k_r sat(z3/eps) (D7, boundary layer instead of sign());
-- adaptation from V = (z1^2 + z2^2 + z3^2)/2 + d_tilde^2/(2 gamma_d) + |theta_tilde|^2/(2 gamma_theta) (D8):
-  d_hat_dot = gamma_d (z1 + c1 sech^2 z2), theta_hat_dot = -gamma_theta (psi z2 + sigma theta_hat), with the
-  regressor psi in normalised units (xi1/0.1 m, xi2/0.1 m/s, xi3/1 MPa) so theta_hat is an acceleration at
-  the reference scale [m/s^2]; projection onto |d_hat| <= d_max, |theta_hat_i| <= theta_max; adaptation
-  frozen while the previous command was clipped by the current limit (anti-windup).
+- errors in physical coordinates; every pole of the error system is set by c1, c2, c3 [1/s] well inside
+  the 1 kHz Nyquist band (c T <= 0.5), instead of the paper's surface whose alpha6 = 1/lambda^4 hides a
+  pole at ~ -lambda^4 (D1);
+- a_hat = (S xi3 - b0 xi2 - kl xi1)/mt - theta_hat . psi(xi): estimated acceleration, psi the paper's
+  regressor (xi1^2, xi2^2, xi3^2) times xi1 plus stiffness and damping terms, in normalised units
+  (xi1/0.1 m, xi2/0.1 m/s, xi3/10 MPa) so theta_hat is an acceleration [m/s^2] (D2);
+- step 1: z1 = xi1 - r, bounded virtual velocity alpha1 = r_dot - d_hat - v_max tanh(c1 z1/v_max) (D3);
+- d_hat: a disturbance observer on the position channel (D4), decoupled from the tracking errors;
+- step 2: z2 = xi2 - alpha1, virtual acceleration alpha2 = alpha1_dot - zeta - c2 z2 (D5), its derivative
+  computed analytically from the measured states (no numerical differentiation);
+- step 3: z3 = a_hat - alpha2; the valve current inverts the known hydraulics and valve square root and
+  places z3_dot = -z2 - c3 z3 - k_r sat(z3/epsilon) (D6-D7, boundary layer instead of sign());
+- theta_hat_dot = -gamma_theta (psi z2 + sigma theta_hat), projected onto |theta_hat_i| <= theta_max and
+  frozen while the previous command was clipped by the current limit (D8).
 
 The current limit is applied by the dispatcher (``laws.control_step``), not here.
 """
@@ -81,6 +80,38 @@ def regressor(xi1: float, xi2: float, xi3: float):
     w = xi2 / V0
     p = xi3 / P0
     return q, q * q * q, q * w * w, q * p * p, w
+
+
+@numba.njit(cache=True)
+def valve_inverse(q: float, xi3: float, k: float, alpha: float, gamma: float, pd: float) -> float:
+    """Current u [A] whose valve flow minus leakage equals q [m^3/s] at load pressure xi3 [Pa] (D7):
+
+    k u sqrt(Pd - sign(u) xi3) - alpha xi3 / (1 + gamma |u|) = q, solved exactly (one quadratic per
+    direction) so the law does not close an algebraic loop through the last command u_prev. Radicands are
+    floored at 1e-4 Pd as in ``common.valve_gain``."""
+    leak0 = alpha * xi3                    # leakage flow at u = 0
+    if q > -leak0:                         # u > 0: kq u (1 + gamma u) - leak0 = q (1 + gamma u)
+        rad = pd - xi3
+        c = -(leak0 + q)
+        sgn = 1.0
+    elif q < -leak0:                       # u < 0, v = -u > 0: kq v (1 + gamma v) + leak0 = -q (1 + gamma v)
+        rad = pd + xi3
+        c = leak0 + q
+        sgn = -1.0
+    else:
+        return 0.0
+    if rad < 1e-4 * pd:
+        rad = 1e-4 * pd
+    kq = k * math.sqrt(rad)
+    a = kq * gamma
+    b = kq - q * gamma if sgn > 0.0 else kq + q * gamma
+    disc = b * b - 4.0 * a * c             # c < 0, a >= 0: one positive root
+    root = math.sqrt(disc) if disc > 0.0 else 0.0
+    if b >= 0.0:
+        v = -2.0 * c / (b + root) if b + root > 0.0 else 0.0
+    else:
+        v = (root - b) / (2.0 * a)
+    return sgn * v
 
 
 @numba.njit(cache=True)
@@ -168,7 +199,7 @@ def backstepping_dt_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
         tz = math.tanh(c1 * z1 / vmax)
         s1 = 1.0 - tz * tz                  # sech^2
         z2 = w + vmax * tz
-        zeta = vmax * tz / c1 if c1 > 0.0 else z1   # compressed error, |zeta| <= v_max/c1 (D4)
+        zeta = vmax * tz / c1 if c1 > 0.0 else z1   # compressed error, |zeta| <= v_max/c1 (D3)
         ds1 = -2.0 * tz * s1 * (c1 / vmax) * w   # d sech^2 / dt
     else:
         s1 = 1.0
@@ -193,24 +224,14 @@ def backstepping_dt_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
     P3 = S / mt - g3
     P2 = -b0 / mt - g2
     P1 = -kl / mt - g1
-    u_prev = cstate[C_U_PREV]
-    H = ah * (-nominal[N_ALPHA] * xi3 / (1.0 + nominal[N_GAMMA] * abs(u_prev)) - S * xi2)
     if eps > 0.0:
         y = z3 / eps
         sw = 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
     else:
         sw = 0.0
-    num = -z2 - c3 * z3 - kr * sw + alpha2_dot - P2 * a_hat - P1 * (xi2 + dh) - P3 * H
-    # valve gain for the direction of the command (radicand floored as common.valve_gain)
-    if num > 0.0:
-        rad = pd - xi3
-    elif num < 0.0:
-        rad = pd + xi3
-    else:
-        rad = pd - abs(xi3)
-    if rad < 1e-4 * pd:
-        rad = 1e-4 * pd
-    u = num / (P3 * ah * k * math.sqrt(rad))
+    # required pressure rate, then the valve flow that gives it (D7): Q(u) = xi3_dot_des / (4B/Vt) + S xi2
+    xi3_dot = (-z2 - c3 * z3 - kr * sw + alpha2_dot - P2 * a_hat - P1 * (xi2 + dh)) / P3
+    u = valve_inverse(xi3_dot / ah + S * xi2, xi3, k, nominal[N_ALPHA], nominal[N_GAMMA], pd)
 
     # adaptation (D8): explicit Euler over one control period, projection onto the box
     if adapt != 0.0 and dt > 0.0 and gth != 0.0:

@@ -1,0 +1,92 @@
+"""`tools/ehss record`: record the lab's topics to a rosbag2/MCAP bag (runs the installed recorder
+node until Ctrl-C or --duration), show a bag's contents, or recover a bag left by a killed recorder."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HELP = 'record topics to a rosbag2/MCAP bag (Ctrl-C stops), or --info / --recover an existing bag'
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('-o', '--output', type=Path, default=None,
+                        help='bag folder to create (default runs/rec_<UTC time>)')
+    parser.add_argument('--topics', nargs='+', default=None,
+                        help='topics (relative ones resolve in --namespace; default: all lab topics)')
+    parser.add_argument('--all', action='store_true', help='also record every other message topic')
+    parser.add_argument('--duration', type=float, default=0.0,
+                        help='stop after this many seconds (0: Ctrl-C)')
+    parser.add_argument('--namespace', default='/ehss', help='namespace of the rig (default /ehss)')
+    parser.add_argument('--compression', choices=['zstd', 'lz4', 'none'], default='zstd')
+    parser.add_argument('--chunk-interval', type=float, default=0.5,
+                        help='close a chunk after this many seconds: the most a SIGKILL can lose [s]')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing bag folder')
+    parser.add_argument('--info', type=Path, metavar='BAG',
+                        help='print the topics and counts of BAG and exit')
+    parser.add_argument('--recover', type=Path, metavar='BAG',
+                        help='finalise BAG left by a killed recorder (keeps every complete chunk) and exit')
+
+
+def info(bag: Path) -> int:
+    """Print a bag's metadata and what its MCAP file really holds (like `ros2 bag info`)."""
+    from ehss_record.bag import BagError, BagReader, read_metadata
+
+    try:
+        meta = read_metadata(bag) if Path(bag).is_dir() else {}
+        reader = BagReader(bag)
+        topics = reader.topics()
+    except BagError as exc:
+        print(f'tools/ehss record --info: {exc}', file=sys.stderr)
+        return 1
+    if meta:
+        d = meta['duration']['nanoseconds'] * 1e-9
+        print(f"bag {bag}: rosbag2 v{meta['version']}, {meta['storage_identifier']}, "
+              f"{meta['message_count']} messages, {d:.3f} s, files {meta['relative_file_paths']}")
+    print(f"{'topic':<28} {'type':<32} {'messages':>9}  qos")
+    for t in sorted(topics.values(), key=lambda t: t.name):
+        q = t.qos[0] if t.qos else None
+        qs = f'{q.reliability}/{q.durability}' if q else '-'
+        print(f'{t.name:<28} {t.type:<32} {t.count:>9}  {qs}')
+    if reader.truncated:
+        print('the MCAP file is truncated (killed recorder): tools/ehss record --recover BAG finalises it')
+    if meta.get('custom_data'):
+        print('custom data: ' + ', '.join(sorted(meta['custom_data'])))
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.info:
+        return info(args.info)
+    if args.recover:
+        from ehss_record.bag import BagError, recover
+
+        try:
+            meta = recover(args.recover)
+        except (BagError, OSError) as exc:
+            print(f'tools/ehss record --recover: {exc}', file=sys.stderr)
+            return 1
+        print(f"recovered {args.recover}: {meta['message_count']} messages, "
+              f"{meta['duration']['nanoseconds'] * 1e-9:.3f} s")
+        return 0
+    out = args.output or ROOT / 'runs' / time.strftime('rec_%Y%m%d_%H%M%S', time.gmtime())
+    exe = ROOT / 'ros2_ws' / 'install' / 'ehss_record' / 'lib' / 'ehss_record' / 'recorder'
+    ros = ['--ros-args', '-r', f'__ns:={args.namespace}', '-p', f'output:={out}',
+           '-p', f'compression:={args.compression}', '-p', f'chunk_interval:={args.chunk_interval}',
+           '-p', f'duration:={float(args.duration)}', '-p', f'overwrite:={str(args.overwrite).lower()}',
+           '-p', f'all_topics:={str(args.all).lower()}']
+    if args.topics:
+        ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='1')
+    proc = subprocess.Popen([str(exe), *ros], env=env)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:  # the terminal's Ctrl-C reached the recorder too; let it finalise
+        proc.send_signal(signal.SIGINT)
+        return proc.wait()

@@ -1,0 +1,65 @@
+"""`tools/ehss resim BAG`: re-simulate a bag's valve commands with the plant model and report the
+largest deviation from its recorded plant states (a lockstep bag must match exactly)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HELP = 're-simulate a bag: its recorded valve commands through the plant model, deviation from plant_state'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
+    parser.add_argument('--applied', action='store_true',
+                        help="feed the plant's held command (current_commanded) instead of valve_command")
+    parser.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                        help='override a plant parameter of the bag (repeatable)')
+    parser.add_argument('--namespace', default=None, help='rig namespace (default: the bag has one)')
+    parser.add_argument('--json', type=Path, default=None, help='also write the result as JSON here')
+    parser.add_argument('--require-exact', action='store_true',
+                        help='exit 1 unless the deviation is at rounding level')
+
+
+def _value(text: str):
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    if text.lower() in ('true', 'false'):
+        return text.lower() == 'true'
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    from ehss_plant.model import PlantParams
+    from ehss_record.bag import BagError
+    from ehss_record.resim import plant_params_from_bag, resimulate
+
+    params = None
+    if args.param:
+        params = plant_params_from_bag(args.bag) or PlantParams()
+        changes = {}
+        for item in args.param:
+            name, _, val = item.partition('=')
+            if name not in PlantParams.field_names():
+                print(f'tools/ehss resim: unknown plant parameter {name!r}', file=sys.stderr)
+                return 2
+            changes[name] = _value(val)
+        params = params.replace(**changes)
+    try:
+        res = resimulate(args.bag, params, namespace=args.namespace,
+                         command_source='applied' if args.applied else 'valve_command')
+    except (BagError, ValueError, OSError) as exc:
+        print(f'tools/ehss resim: {exc}', file=sys.stderr)
+        return 1
+    print(f'{args.bag}: {res.steps} steps from step {res.first_step}, commands from {res.command_source}, '
+          f'parameters from {res.params_source}, {res.missing_commands} missing commands')
+    print(res.table())
+    print('exact (rounding level)' if res.exact else 'NOT exact')
+    if args.json:
+        args.json.write_text(json.dumps(res.to_dict(), indent=1) + '\n')
+    return 1 if args.require_exact and not res.exact else 0
