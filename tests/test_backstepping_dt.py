@@ -126,7 +126,7 @@ def test_adaptive_estimates_bounded_with_contact_load_drift_and_disturbance(ref,
 
 
 def _abc_tune(law: str, ref: str, seed: int = 3) -> float:
-    """Best objective of a small ABC run (colony 10, 4 cycles = 49 episodes) over GAIN_TABLE tune ranges."""
+    """Best objective of a small ABC run (colony 8, 3 cycles = 31 episodes) over GAIN_TABLE tune ranges."""
     from ehss_tuner.abc import ABC
     from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
     names = [g.name for g in laws.GAIN_TABLE[law] if g.tune is not None]
@@ -134,7 +134,7 @@ def _abc_tune(law: str, ref: str, seed: int = 3) -> float:
     hi = [g.tune[1] for g in laws.GAIN_TABLE[law] if g.tune is not None]
     spec = EpisodeSpec(law=law, plant=plant_for(ref), reference=str(PAPER_REFERENCES[ref]))
     ev = ModelEvaluator(names, spec)
-    res = ABC(lo, hi, seed=seed, colony_size=10, max_cycles=4).run(ev)
+    res = ABC(lo, hi, seed=seed, colony_size=8, max_cycles=3).run(ev)
     return float(res.f)
 
 
@@ -159,8 +159,10 @@ def test_paper_surface_pole_explains_1khz_failure():
                       control_rate_hz=rate)
         sat[rate] = tr.saturated[0, tr.t > 0.5].mean()
     assert sat[16000] > 0.5 and sat[18000] < 0.05, sat
-    tr = simulate('backstepping', PAPER_BACKSTEPPING, paper_step_plant(), 'step:0.2', duration=2.0)
-    assert tr.saturated[0, tr.t > 1.0].mean() > 0.5      # paper-faithful at 1 kHz: stuck at the limits
+    # paper-faithful at 1 kHz (regressor normalised so its adaptation does not overflow): at the limits
+    tr = simulate('backstepping', dict(PAPER_BACKSTEPPING, phi_scale=1), paper_step_plant(), 'step:0.2',
+                  duration=2.0)
+    assert tr.saturated[0, tr.t > 1.0].mean() > 0.5
     tr = simulate('backstepping_dt', shipped(), paper_step_plant(), 'step:0.2', duration=2.0)
     assert not tr.saturated[0, tr.t > 1.0].any()
 

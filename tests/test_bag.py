@@ -292,3 +292,22 @@ def test_sigkill_leaves_a_readable_bag_and_recover_finalises_it(tmp_bag_dir: Pat
         assert [m.step for _s, _c, _m, m in reader.iter_decoded_messages()] == steps
     assert json.loads(json.dumps(read_metadata(bag)))['topics_with_message_count'][0]['message_count'] == \
         len(steps)
+
+
+@pytest.mark.parametrize('compression', ['lz4', 'none'])
+def test_other_compressions_read_back(tmp_bag_dir: Path, compression: str) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_bag_dir / compression
+    written = write_bag(bag, 20, compression=compression, chunk_size=4096)
+    with AnyReader([bag]) as reader:
+        got = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages()
+               if c.topic == '/ehss/controller_state']
+    assert all(fields_equal(a, b) for a, b in zip(written['/ehss/controller_state'], got, strict=True))
+    with open(bag / f'{compression}_0.mcap', 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert {ci.compression for ci in reader.get_summary().chunk_indexes} == \
+            {'lz4' if compression == 'lz4' else ''}
+        assert sum(1 for _ in reader.iter_decoded_messages()) == 20 * len(TYPES)

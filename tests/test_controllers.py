@@ -195,3 +195,21 @@ def test_gain_table_is_consistent_and_checks_values():
     cs[C_LAW] = 3.0
     laws.reset_cstate(cs)
     assert not cs.any()
+
+
+def test_shipped_params_files_match_the_gain_table():
+    """config/controller.yaml lists every gain at its GAIN_TABLE default; the paper preset is valid."""
+    from pathlib import Path
+
+    import yaml
+
+    cfg = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'ehss_controller' / 'config'
+    params = yaml.safe_load((cfg / 'controller.yaml').read_text())['/**']['ros__parameters']
+    for law in ('backstepping', 'smc', 'pid'):
+        assert set(params[law]) == set(laws.gain_names(law))
+        for g in laws.GAIN_TABLE[law]:
+            assert float(params[law][g.name]) == pytest.approx(g.default), (law, g.name)
+    paper = yaml.safe_load((cfg / 'paper_backstepping.yaml').read_text())['/**']['ros__parameters']
+    assert {k: float(v) for k, v in paper['backstepping'].items()} == PAPER_BACKSTEPPING
+    for k, v in PAPER_BACKSTEPPING.items():
+        assert laws.check_gain('backstepping', k, v) is None

@@ -40,7 +40,7 @@ def test_process_pool_gives_the_same_objectives():
 
 def test_dask_local_cluster_gives_the_same_objectives():
     import distributed
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None,
                                   silence_logs=40) as cluster, distributed.Client(cluster) as client:
         ev = ModelEvaluator(NAMES, SPEC, dask=client)
         par = ev(X)
@@ -74,3 +74,11 @@ def test_reference_text():
     assert reference_text('', []) == ''
     with pytest.raises(ValueError):
         reference_text('square', [])
+
+
+def test_pure_core_imports_without_rclpy():
+    import subprocess
+    import sys
+    code = ('import sys, ehss_tuner.abc, ehss_tuner.objective, ehss_tuner.evaluators; '
+            'sys.exit(1 if "rclpy" in sys.modules else 0)')
+    assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0

@@ -17,7 +17,7 @@ from rosutil import spin_until, start_executable
 pytestmark = pytest.mark.ros
 
 
-def _publishers(node, depth: int = 1000) -> dict:
+def _publishers(node, depth: int = 10000) -> dict:
     from rclpy.qos import QoSProfile
 
     return {t: node.create_publisher(message_class(ty), t, QoSProfile(depth=depth))
@@ -96,8 +96,8 @@ def test_recorder_executable_records_everything_and_finalises(ros_context, tmp_b
                           20), proc.output()
         n = 1500
         sent = _publish_1khz(executor, pubs, n)
-        # reliable QoS: wait until the recorder has everything, then stop it with the signal
-        time.sleep(1.0)
+        # reliable QoS, deep queues: give a CPU-starved recorder time to drain, then stop it
+        time.sleep(3.0)
         proc.send_signal(stop_signal)
         assert proc.wait(30) == 0, proc.output()
     finally:
@@ -175,17 +175,23 @@ def test_bag_recorder_in_process(ros_context, tmp_bag_dir: Path) -> None:
     executor.add_node(rec_node)
     executor.add_node(pub_node)
     pubs = _publishers(pub_node)
-    rec = BagRecorder(rec_node, tmp_bag_dir / 'inproc', chunk_interval=0.2)
-    assert spin_until(executor, lambda: (rec.poll(), len(rec.stats) == len(TYPES))[1], 20)
+    from std_msgs.msg import String
+
+    extra = pub_node.create_publisher(String, '/elsewhere/chatter', 10)
+    rec = BagRecorder(rec_node, tmp_bag_dir / 'inproc', chunk_interval=0.2, all_topics=True)
+    assert spin_until(executor, lambda: (rec.poll(), len(rec.stats) == len(TYPES) + 1)[1], 20)
+    assert spin_until(executor, lambda: extra.get_subscription_count() >= 1, 20)
+    extra.publish(String(data='not a lab topic'))
     assert spin_until(executor, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 20)
     n = 200
     for k in range(n):
         for topic, pub in pubs.items():
             pub.publish(make_message(TYPES[topic], k))
         executor.spin_once(timeout_sec=0)
-    assert spin_until(executor, lambda: rec.writer.message_count == n * len(TYPES), 20)
+    assert spin_until(executor, lambda: rec.writer.message_count == n * len(TYPES) + 1, 20)
     stats = rec.close()
-    assert stats['messages'] == n * len(TYPES) and stats['step_gaps'] == 0
+    assert stats['messages'] == n * len(TYPES) + 1 and stats['step_gaps'] == 0
     a, b = _read_back(tmp_bag_dir / 'inproc')
-    assert {t: len(v) for t, v in a.items()} == {t: n for t in TYPES}
-    assert {t: len(v) for t, v in b.items()} == {t: n for t in TYPES}
+    assert {t: len(v) for t, v in a.items()} == {**{t: n for t in TYPES}, '/elsewhere/chatter': 1}
+    assert {t: len(v) for t, v in b.items()} == {**{t: n for t in TYPES}, '/elsewhere/chatter': 1}
+    assert b['/elsewhere/chatter'][0].data == 'not a lab topic'

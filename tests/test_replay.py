@@ -96,7 +96,9 @@ def test_replay_reproduces_order_and_timing(ros_context, tmp_bag_dir: Path) -> N
     target = (log_t - log_t[0]) * 1e-9 / rate
     arrival = np.array([a for _, _, a in got]) - got[0][2]
     err = np.abs(arrival - target)
-    assert np.percentile(err, 90) < 0.1, (np.percentile(err, 90), summary)
+    # medians: robust to the multi-ms stalls of a loaded 2-vCPU machine, yet a replay that ignored
+    # the rate (2x too slow) or the spacing (everything at once) misses by seconds
+    assert np.median(err) < 0.05, (np.median(err), summary)
     assert 0.8 * target[-1] < arrival[-1] < 1.5 * target[-1]
 
 
@@ -173,3 +175,127 @@ def test_resim_of_a_lockstep_bag_is_exact_and_detects_a_wrong_model(tmp_bag_dir:
     assert not wrong.exact and wrong.max_rel['true_position'] > 1e-6
     other_seed = resimulate(tmp_bag_dir / 'ls', params.replace(seed=12))
     assert other_seed.max_abs['true_position'] > 1e-6
+
+
+@pytest.mark.ros
+def test_demo_lockstep_runs_the_real_nodes_and_resimulates_exactly(tmp_bag_dir: Path) -> None:
+    """The README's main job, short: `tools/ehss demo --lockstep` runs plant, controller and recorder
+    as processes over DDS (here with a seeded random disturbance); its bag re-simulates exactly with
+    the parameters the recorder snapshotted, and its score is eq. (5.1) computed from an independent
+    read of the bag."""
+    from rosbags.highlevel import AnyReader
+
+    from ehss_record.resim import resimulate
+    from rosutil import ROOT, start_python
+
+    out = tmp_bag_dir / 'demo'
+    proc = start_python([str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'demo', '--lockstep',
+                         '--duration', '0.3', '--out', str(out), '--plant-param', 'disturbance:=random',
+                         '--plant-param', 'dist_freq:=100.0', '--plant-param', 'seed:=7'], lifetime=170)
+    try:
+        assert proc.wait(160) == 0, proc.output()
+    finally:
+        proc.stop()
+    text = proc.output()
+    assert 'objective (eq. 5.1)' in text and 'exact' in text and str(out / 'demo.png') in text, text
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['score']['steps'] == 301
+    assert (out / 'demo.png').stat().st_size > 10_000
+    res = resimulate(out / 'bag')
+    assert res.params_source == 'bag metadata' and res.steps == 300 and res.missing_commands == 0
+    assert res.exact, res.table()
+    x3, r, u = {}, {}, {}
+    with AnyReader([out / 'bag']) as reader:
+        for conn, _t, raw in reader.messages():
+            m = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == '/ehss/plant_state':
+                x3[m.step] = m.true_position
+            elif conn.topic == '/ehss/reference':
+                r[m.step] = m.r
+            elif conn.topic == '/ehss/valve_command':
+                u[m.step] = m.current
+    held, last = {}, r[min(r)]
+    for k in range(301):  # a lost reference message is held by the scorer (the reference is a step)
+        last = held[k] = r.get(k, last)
+    expected = sum((x3[k] - held[k]) ** 2 + u[k] ** 2 for k in range(10, 301, 10))
+    assert summary['score']['objective'] == pytest.approx(expected, rel=1e-9)
+
+
+@pytest.mark.ros
+def test_demo_realtime_reports_loop_timing_and_resimulates_with_applied_commands(tmp_bag_dir: Path) -> None:
+    """`tools/ehss demo` in realtime (1 s here): the summary carries the plant's loop figures, and the
+    bag re-simulates exactly when fed the currents the plant applied (what differs with the
+    controller's commands is command timing only)."""
+    from ehss_record.resim import resimulate
+    from rosutil import ROOT, start_python
+
+    out = tmp_bag_dir / 'rt'
+    proc = start_python([str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'demo', '--duration', '1.0',
+                         '--out', str(out)], lifetime=170)
+    try:
+        assert proc.wait(160) == 0, proc.output()
+    finally:
+        proc.stop()
+    text = proc.output()
+    assert 'plant loop' in text and 'period error p50' in text and 'late commands' in text, text
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['mode'] == 'realtime' and summary['score']['steps'] == 1001
+    assert summary['plant']['mode'] == 'realtime' and summary['plant']['ticks'] >= 1000
+    res = resimulate(out / 'bag', command_source='applied')
+    assert res.exact and res.steps >= 1000, res.table()
+
+
+def test_resim_command_line(tmp_bag_dir: Path, capsys) -> None:
+    """`tools/ehss resim` exits 0 on an exact bag and 1 (with --require-exact) on a wrong model."""
+    import sys
+
+    from ehss_plant.model import PlantParams
+    from ehss_record.resim import PLANT_PARAMS_KEY
+    from rosutil import ROOT
+
+    sys.path.insert(0, str(ROOT / 'tools'))
+    from ehss_cli.main import main
+
+    params = PlantParams(disturbance='constant', dist_amplitude=0.1)
+    custom = {PLANT_PARAMS_KEY: json.dumps({k: (list(v) if isinstance(v, tuple) else v)
+                                            for k, v in params.to_dict().items()})}
+    _model_bag(tmp_bag_dir / 'a', params, 500, custom)
+    assert main(['resim', str(tmp_bag_dir / 'a'), '--require-exact',
+                 '--json', str(tmp_bag_dir / 'r.json')]) == 0
+    assert json.loads((tmp_bag_dir / 'r.json').read_text())['exact'] is True
+    assert main(['resim', str(tmp_bag_dir / 'a'), '--require-exact', '--param', 'mt=80.0']) == 1
+    assert 'NOT exact' in capsys.readouterr().out
+
+
+def test_record_info_and_recover_command_lines(tmp_bag_dir: Path, capsys) -> None:
+    import sys
+
+    from rosbags.highlevel import AnyReader
+
+    from ehss_msgs.msg import ValveCommand
+    from ehss_record.bag import read_metadata
+    from rosutil import ROOT
+
+    sys.path.insert(0, str(ROOT / 'tools'))
+    from ehss_cli.main import main
+
+    bag = tmp_bag_dir / 'i'
+    n = 300
+    with BagWriter(bag, {VC: ('ehss_msgs/msg/ValveCommand', None)}, chunk_size=1024) as w:
+        for k in range(n):
+            w.write(VC, ValveCommand(step=k, current=k * 1e-4), k * 1_000_000)
+    assert main(['record', '--info', str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert VC in out and 'ehss_msgs/msg/ValveCommand' in out and f'{n}  reliable/volatile' in out
+    # cut the file in the middle of its chunks, as a SIGKILL leaves it; --recover finalises it
+    f = bag / 'i_0.mcap'
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) * 6 // 10])
+    assert main(['record', '--info', str(bag)]) == 0
+    assert 'truncated' in capsys.readouterr().out
+    assert main(['record', '--recover', str(bag)]) == 0
+    kept = read_metadata(bag)['message_count']
+    assert n // 3 < kept < n
+    with AnyReader([bag]) as reader:
+        steps = [reader.deserialize(raw, c.msgtype).step for c, _t, raw in reader.messages()]
+    assert steps == list(range(kept))

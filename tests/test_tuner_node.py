@@ -66,8 +66,10 @@ def _tune(executor, action, goal, timeout=180, cancel_after_feedback=False):
         assert spin_until(executor, cf.done, 20)
     rf = gh.get_result_async()
     assert spin_until(executor, rf.done, timeout)
-    spin_until(executor, lambda: False, 0.3)  # late feedback messages
-    return rf.result().status, rf.result().result, feedback
+    res = rf.result().result
+    # feedback of the last cycle may arrive after the result: wait for one message per finished cycle
+    spin_until(executor, lambda: len(feedback) >= res.cycles, 10.0)
+    return rf.result().status, res, feedback
 
 
 def test_run_episode_model_equals_hil_and_records_a_bag(rig, ros_context, tmp_path):

@@ -13,7 +13,7 @@ Figures (medians over repeats; each ROS measurement in fresh processes, interlea
 - 20 s closed-loop episode (PID, 1 kHz) cost: jitted kernel, batch of 256, Python loop calling the jitted
   tick, next to solve_ivp (DOP853 rtol 1e-10, the accuracy reference) and a plain-Python RK4 loop.
 
-    tools/bench_plant.py            # 3 repeats (~3 min on 2 vCPU)
+    tools/bench_plant.py            # 3 repeats (~3 min on a quiet 2 vCPU VM; solve_ivp 2 repeats)
     tools/bench_plant.py --quick    # 1 repeat, shorter runs
 
 Needs the ehss environment (``. ./ehss-env.sh``). Writes bench/results/plant.json.
@@ -281,11 +281,16 @@ def child_inproc(duration: float, what: str, minimal: bool = False) -> dict:
         st = PlantState()
         state = {'k': 0}
 
+        chunk = {'fut': None, 'deadline': 0.0}
+
         def on_cmd(c):
             if c.step == state['k']:
                 state['k'] += 1
                 st.step = state['k']
                 ppub.publish(st)
+                f = chunk['fut']
+                if f is not None and time.monotonic() >= chunk['deadline'] and not f.done():
+                    f.set_result(None)
         ping.create_subscription(ValveCommand, 'valve_command', on_cmd, _qos())
         ex.add_node(ping)
         t0 = time.monotonic()
@@ -293,8 +298,11 @@ def child_inproc(duration: float, what: str, minimal: bool = False) -> dict:
             ex.spin_once(timeout_sec=0.01)
         st.step = 0
         ppub.publish(st)
+        from rclpy.task import Future
         while True:
-            ex.spin_once(timeout_sec=0.1)
+            # the same chunked spin_until_future_complete as PlantNode.spin_lockstep_in
+            chunk['fut'], chunk['deadline'] = Future(), time.monotonic() + 0.02
+            ex.spin_until_future_complete(chunk['fut'], timeout_sec=0.02)
             now = time.monotonic()
             if 'a' not in w and state['k'] >= 500:
                 w['a'], w['ka'], w['cpu'] = now, state['k'], time.process_time()
@@ -565,7 +573,7 @@ def bench_episodes(repeats: int, quick: bool) -> dict:
                                                      np.full(N, 0.2)), 1)
     t_pyj, (x_pyj, J_pyj) = timed(lambda: _python_loop_jitted_tick(p, n, *g), repeats)
     t_py, (x_py, J_py) = timed(lambda: _python_rk4_episode(pp, n, *g), repeats)
-    t_ivp, (x_ivp, J_ivp) = timed(lambda: _ivp_episode(p, n if not quick else 5000, *g), repeats)
+    t_ivp, (x_ivp, J_ivp) = timed(lambda: _ivp_episode(p, n if not quick else 5000, *g), min(repeats, 2))
     if quick:
         t_ivp *= 4.0  # 5 s episode scaled to 20 s
     return {
@@ -593,8 +601,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'plant.json'))
     args = ap.parse_args(argv)
     reps = args.repeats or (1 if args.quick else 3)
-    rt_d = 2.0 if args.quick else 4.0
-    ls_d = 1.5 if args.quick else 3.0
+    rt_d = 2.0 if args.quick else 3.0
+    ls_d = 1.5 if args.quick else 2.0
     t0 = time.monotonic()
     fifo_args = ['-p', 'rt_sched_fifo:=true', '-p', 'rt_busy_wait_us:=100', '-p', 'rt_timer_slack_ns:=1']
     raw: dict[str, list[dict]] = {k: [] for k in (
@@ -658,10 +666,10 @@ def main(argv: list[str] | None = None) -> int:
     add('lockstep cycles/s vs raw ping-pong with wait-set pinger', m['ls_plant']['rate_hz'], 'cycles/s',
         'raw rclpy ping-pong (hand wait-set pinger)', m['ls_raw_waitset']['rate_hz'], better='higher')
     add('two nodes in one process (plant + controller, EventsExecutor)', m['inproc_plant']['rate_hz'],
-        'steps/s', 'raw in-process ping-pong, same executor', m['inproc_raw']['rate_hz'], 'value >= 20000',
-        better='higher')
+        'steps/s', 'raw in-process ping-pong, same executor and spin', m['inproc_raw']['rate_hz'],
+        'value >= 20000', better='higher')
     add('two nodes in one process, plant_state only (no /clock, joint_states)',
-        m['inproc_plant_min']['rate_hz'], 'steps/s', 'raw in-process ping-pong, same executor',
+        m['inproc_plant_min']['rate_hz'], 'steps/s', 'raw in-process ping-pong, same executor and spin',
         m['inproc_raw']['rate_hz'], 'value >= 20000', better='higher')
     add('20 s episode, jitted kernel', ep['episode_jit_s'], 's', 'solve_ivp DOP853 rtol 1e-10',
         ep['episode_solve_ivp_s'])

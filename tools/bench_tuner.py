@@ -100,8 +100,9 @@ def table2(n: int, cycles: int) -> int:
     out = ROOT / 'bench' / 'results' / 'tuner_table2.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     date = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
+    base = dict(zip(laws.gain_names('backstepping'), laws.gain_vector('backstepping').tolist(), strict=True))
     out.write_text(json.dumps({'name': 'tuner_table2', 'date': date, 'machine': machine(), 'cycles': cycles,
-                               'rows': rows}, indent=1) + '\n')
+                               'fixed_gains': base, 'rows': rows}, indent=1) + '\n')
     print(f'wrote {out}')
     return 0
 
@@ -188,8 +189,10 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    base = dict(zip(laws.gain_names('backstepping'), laws.gain_vector('backstepping').tolist(), strict=True))
     out.write_text(json.dumps({
         'name': 'tuner', 'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()), 'machine': machine(),
+        'fixed_gains': base,
         'figures': [
             {'figure': 'paper ABC run wall time [s]', 'project': run_full, 'baseline': ivp_run,
              'baseline_name': 'solve_ivp RK45 per control tick (extrapolated)', 'ratio': run_full / ivp_run,

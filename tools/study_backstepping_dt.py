@@ -52,7 +52,7 @@ OUT = ROOT / 'bench' / 'results' / 'backstepping_dt.json'
 LAWS = ('backstepping_dt', 'smc', 'pid')
 #: tuned gains per law (the rest at GAIN_TABLE defaults); ranges = GainSpec.tune
 TUNED = {
-    'backstepping_dt': ('c1', 'c2', 'c3', 'v_max', 'omega_d', 'gamma_theta', 'k_r'),
+    'backstepping_dt': ('c1', 'c2', 'c3', 'v_max', 'gamma_theta', 'k_r'),
     'smc': ('lambda', 'K', 'phi', 'k_s'),
     'pid': ('Kp', 'Ki', 'Kd'),
 }

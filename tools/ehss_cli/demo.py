@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 INSTALL = ROOT / 'ros2_ws' / 'install'
 CONTAINMENT = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_LOCALHOST_ONLY': '1'}
 NS = '/ehss'
-QOS_DEPTH = 1000
+QOS_DEPTH = 10000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,8 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--controller-param', action='append', default=[], metavar='NAME:=VALUE',
                         help='extra controller parameter (ROS syntax), repeatable')
     parser.add_argument('--out', type=Path, default=None, help='output folder (default runs/demo_<UTC time>)')
+    parser.add_argument('--compare', nargs='+', default=[], metavar='LAW',
+                        help='also run these controllers (e.g. smc pid) and overlay them in the plot/table')
     parser.add_argument('--timeout', type=float, default=None,
                         help='give up after this many seconds of run (default: generous, from the duration)')
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 class Proc:
@@ -53,8 +59,11 @@ class Proc:
     def __init__(self, name: str, argv: list[str], env: dict[str, str], log: Path) -> None:
         self.name, self.log = name, log
         self._fh = open(log, 'wb')  # noqa: SIM115 - closed in stop()
+        # SIGINT back to default in the child: a shell's background job inherits it ignored, and
+        # then rclpy never sees the SIGINT that stop() sends
         self.p = subprocess.Popen(argv, env=env, stdout=self._fh, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
+                                  stdin=subprocess.DEVNULL, start_new_session=True,
+                                  preexec_fn=_default_sigint)
 
     def alive(self) -> bool:
         return self.p.poll() is None
@@ -230,9 +239,9 @@ def format_summary(args: argparse.Namespace, mode: str, sc: dict, pl: dict, rc: 
             f"{g('bad_commands', 'n/a')}, plant CPU {f(g('cpu_percent'), '.0f')} %")
     lines += [
         f"recorder              {rc.get('messages', n_messages)} messages, "
-        f"{rc.get('step_gaps', 'n/a')} lost (step gaps); for the score {info.get('interpolated_states', 0)} "
-        f"states interpolated, {info.get('filled_references', 0)} references and "
-        f"{info.get('filled_commands', 0)} commands held",
+        f"{rc.get('step_gaps', 'n/a')} lost (step gaps)",
+        f"                      for the score: {info.get('interpolated_states', 0)} states interpolated, "
+        f"{info.get('filled_references', 0)} references and {info.get('filled_commands', 0)} commands held",
         f"re-simulation         {rs_text}",
         f"bag                   {bag}",
         f"figure                {png}",
@@ -243,10 +252,84 @@ def format_summary(args: argparse.Namespace, mode: str, sc: dict, pl: dict, rc: 
     return lines
 
 
+def run_episode(args: argparse.Namespace, controller: str, mode: str, bag: Path, logs: Path,
+                env: dict[str, str]) -> tuple[dict, dict, float]:
+    """One recorded episode: recorder, plant and controller processes; returns the plant's and the
+    recorder's summaries and the wall time of the run. Raises RuntimeError with the reason."""
+    n_steps = int(round(args.duration / 1e-3))
+    timeout = args.timeout or (args.duration * 3 + 60 if mode == 'realtime' else n_steps / 200 + 60)
+    logs.mkdir(parents=True, exist_ok=True)
+    # deep publisher queues: a reliable keep-last writer drops what the recorder has not taken yet
+    # once `depth` samples are queued, so depth 10 loses data whenever the recorder stalls > 10 ms
+    plant_args = ['-p', f'mode:={mode}', '-p', 'disturbance:=constant',
+                  '-p', f'dist_amplitude:={args.disturbance}', '-p', f'qos_depth:={QOS_DEPTH}']
+    if mode == 'lockstep':
+        plant_args += ['-p', 'paused:=true', '-p', f'max_steps:={n_steps}']
+    for p in args.plant_param:
+        plant_args += ['-p', p]
+    ctrl_args = ['-p', f'controller:={controller}', '-p', f'qos_depth:={QOS_DEPTH}']
+    if args.reference:
+        ctrl_args += ['-p', f'reference:={args.reference}']
+    for p in args.controller_param:
+        ctrl_args += ['-p', p]
+    procs: list[Proc] = []
+    orch = None
+    try:
+        procs.append(Proc('recorder', [_exe('ehss_record', 'recorder'), '--ros-args', '-p', f'output:={bag}',
+                                       '-p', 'chunk_interval:=0.5'], env, logs / 'recorder.log'))
+        procs.append(Proc('plant', [_exe('ehss_plant', 'plant'), '--ros-args', *plant_args], env,
+                          logs / 'plant.log'))
+        procs.append(Proc('controller', [_exe('ehss_controller', 'controller'), '--ros-args', *ctrl_args],
+                          env, logs / 'controller.log'))
+        orch = Orchestrator()
+        print(f'  [{controller}] waiting for plant, controller and recorder to match ...', flush=True)
+        if not orch.spin_until(lambda: orch.matched(mode == 'lockstep'), 60, procs):
+            raise RuntimeError(f'topics did not match within 60 s (see logs in {logs})')
+        orch.spin_until(lambda: False, 0.5, procs)  # the recorder's subscriptions and parameter snapshot
+        if mode == 'realtime':
+            # the controller's first answer compiles its numba kernels (seconds when the cache is cold):
+            # start the episode only once it answers, or the run would be spent without control
+            print(f'  [{controller}] waiting for the controller to answer ...', flush=True)
+            if not orch.spin_until(lambda: int(orch.diag.get('commands', '0') or 0) > 0, 180, procs):
+                raise RuntimeError('the controller did not answer a plant state within 180 s')
+        orch.reset()
+        t0 = time.monotonic()
+        if mode == 'lockstep':
+            orch.set_plant('paused', False)
+            print(f'  [{controller}] running {n_steps} lockstep steps ...', flush=True)
+            if not orch.spin_until(lambda: orch.step >= n_steps, timeout, procs):
+                raise RuntimeError(f'lockstep run reached step {orch.step} of {n_steps} '
+                                   f'within {timeout:.0f} s')
+        else:
+            print(f'  [{controller}] running {args.duration:g} s in real time ...', flush=True)
+            orch.step = -1
+            # until the plant reports step N (a loaded machine may run slower than the wall clock)
+            if not orch.spin_until(lambda: time.monotonic() - t0 >= args.duration and orch.step >= n_steps,
+                                   timeout, procs):
+                raise RuntimeError(f'the realtime plant reached step {orch.step} of {n_steps} '
+                                   f'within {timeout:.0f} s')
+        t_run = time.monotonic() - t0
+        orch.spin_until(lambda: False, 0.3, procs)  # last messages reach the recorder
+    except BaseException:
+        for p in reversed(procs):
+            p.stop()
+        if orch is not None:
+            orch.close()
+        raise
+    # stop in data-flow order: plant (prints its loop summary), controller, then the recorder
+    for p in procs[1:]:
+        p.stop()
+    procs[0].stop()
+    orch.close()
+    plant = _last_json(procs[1].text(), 'ehss_plant summary: ') or {}
+    rec = (_last_json(procs[0].text(), '{"recorder":') or {}).get('recorder') or {}
+    return plant, rec, t_run
+
+
 def run(args: argparse.Namespace) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
     from ehss_cli.plot import make_report
-    from ehss_record.bag import read_metadata
+    from ehss_record.bag import BagError, read_metadata
     from ehss_record.resim import resimulate
 
     if not args.duration > 0:
@@ -266,101 +349,55 @@ def run(args: argparse.Namespace) -> int:
     os.environ.update(CONTAINMENT)
     os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
     os.environ.setdefault('ROS_LOG_DIR', env['ROS_LOG_DIR'])
-    dt = 1e-3
-    n_steps = int(round(args.duration / dt))
-    timeout = args.timeout or (args.duration * 3 + 60 if mode == 'realtime' else n_steps / 300 + 60)
     print(f'ehss demo: {mode}, controller {args.controller}, d = {args.disturbance} m/s, '
           f'{args.duration:g} s at 1 kHz (ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}); output {out}', flush=True)
-
-    # deep publisher queues: a reliable keep-last writer drops what the recorder has not taken yet
-    # once `depth` samples are queued, so depth 10 loses data whenever the recorder stalls > 10 ms
-    plant_args = ['-p', f'mode:={mode}', '-p', 'disturbance:=constant',
-                  '-p', f'dist_amplitude:={args.disturbance}', '-p', f'qos_depth:={QOS_DEPTH}']
-    if mode == 'lockstep':
-        plant_args += ['-p', 'paused:=true', '-p', f'max_steps:={n_steps}']
-    for p in args.plant_param:
-        plant_args += ['-p', p]
-    ctrl_args = ['-p', f'controller:={args.controller}', '-p', f'qos_depth:={QOS_DEPTH}']
-    if args.reference:
-        ctrl_args += ['-p', f'reference:={args.reference}']
-    for p in args.controller_param:
-        ctrl_args += ['-p', p]
-
-    procs: list[Proc] = []
-    orch = None
-    summaries: dict[str, dict | None] = {}
-    t_run = 0.0
+    bags, labels = [bag], [args.controller]
     try:
-        rec = Proc('recorder', [_exe('ehss_record', 'recorder'), '--ros-args', '-p', f'output:={bag}',
-                                '-p', 'chunk_interval:=0.5'], env, logs / 'recorder.log')
-        procs.append(rec)
-        plant = Proc('plant', [_exe('ehss_plant', 'plant'), '--ros-args', *plant_args], env,
-                     logs / 'plant.log')
-        procs.append(plant)
-        ctrl = Proc('controller', [_exe('ehss_controller', 'controller'), '--ros-args', *ctrl_args], env,
-                    logs / 'controller.log')
-        procs.append(ctrl)
-        orch = Orchestrator()
-        print('  waiting for plant, controller and recorder to match ...', flush=True)
-        if not orch.spin_until(lambda: orch.matched(mode == 'lockstep'), 60, procs):
-            raise RuntimeError('topics did not match within 60 s (see logs in ' + str(logs) + ')')
-        orch.spin_until(lambda: False, 0.5, procs)  # let the recorder's subscriptions settle
-        orch.reset()
-        t0 = time.monotonic()
-        if mode == 'lockstep':
-            orch.set_plant('paused', False)
-            print(f'  running {n_steps} lockstep steps ...', flush=True)
-            if not orch.spin_until(lambda: orch.step >= n_steps, timeout, procs):
-                raise RuntimeError(f'lockstep run reached step {orch.step} of {n_steps} '
-                                   f'within {timeout:.0f} s')
-        else:
-            print(f'  running {args.duration:g} s in real time ...', flush=True)
-            orch.step = -1
-            # until the plant reports step N (a loaded machine may run slower than the wall clock)
-            if not orch.spin_until(lambda: time.monotonic() - t0 >= args.duration and orch.step >= n_steps,
-                                   timeout, procs):
-                raise RuntimeError(f'the realtime plant reached step {orch.step} of {n_steps} '
-                                   f'within {timeout:.0f} s')
-        t_run = time.monotonic() - t0
-        orch.spin_until(lambda: False, 0.3, procs)  # last messages reach the recorder
+        pl, rc, t_run = run_episode(args, args.controller, mode, bag, logs, env)
+        for law in args.compare:
+            run_episode(args, law, mode, out / f'bag_{law}', out / f'logs_{law}', env)
+            bags.append(out / f'bag_{law}')
+            labels.append(law)
     except (RuntimeError, KeyboardInterrupt) as exc:
         print(f'tools/ehss demo: {exc or "interrupted"}', file=sys.stderr)
-        for p in reversed(procs):
-            p.stop()
-        if orch is not None:
-            orch.close()
         print(f'logs: {logs}', file=sys.stderr)
         return 1
-    # stop in data-flow order: plant (prints its loop summary), controller, then the recorder
-    for p in procs[1:]:
-        p.stop()
-    procs[0].stop()
-    orch.close()
-    summaries['plant'] = _last_json(procs[1].text(), 'ehss_plant summary: ')
-    summaries['recorder'] = (_last_json(procs[0].text(), '{"recorder":') or {}).get('recorder')
 
     # figure, score, re-simulation
-    png, rows = make_report([bag], [args.controller], out / 'demo.png',
-                            f'{args.duration:g} s step, d = {args.disturbance} m/s ({mode})', args.duration)
+    ref = args.reference or 'step:0.2'
+    try:
+        png, rows = make_report(bags, labels, out / 'demo.png',
+                                f'reference {ref}, d = {args.disturbance} m/s, {mode}', args.duration)
+    except BagError as exc:
+        print(f'tools/ehss demo: the run cannot be scored: {exc}\n'
+              f'plant: {pl}\nrecorder: {rc}\nlogs: {logs}', file=sys.stderr)
+        return 1
     sc = rows[0]['score']
     try:
         rs = resimulate(bag)
         rs_text = (f'max |dx3| {rs.max_abs["true_position"]:.3g} m, '
                    f'|dx1| {rs.max_abs["true_load_pressure"]:.3g} Pa over {rs.steps} steps '
                    f'({"exact" if rs.exact else "not exact"})')
+        if mode == 'realtime':  # the plant held whatever command had arrived: feed that instead
+            ra = resimulate(bag, command_source='applied')
+            rs_text += (f'; with the commands the plant held: max |dx3| {ra.max_abs["true_position"]:.3g} m'
+                        f' ({"exact" if ra.exact else "not exact"})')
     except Exception as exc:  # noqa: BLE001 - the summary reports it, the run is still valid
         rs_text = f'not possible: {exc}'
     meta = read_metadata(bag)
-    pl = summaries['plant'] or {}
-    rc = summaries['recorder'] or {}
     lines = format_summary(args, mode, sc, pl, rc, t_run, rs_text, bag, png, logs, meta['message_count'],
                            rows[0]['info'])
+    if len(rows) > 1:
+        from ehss_cli.plot import summary_table
+
+        lines[-1:-1] = ['compared (same plot and table):', summary_table(rows)]
     text = '\n'.join(lines)
     print(text)
     (out / 'summary.txt').write_text(text.strip() + '\n')
     (out / 'summary.json').write_text(json.dumps(
         {'mode': mode, 'controller': args.controller, 'duration': args.duration,
          'score': {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in sc.items()},
-         'plant': pl, 'recorder': rc, 'resim': rs_text, 'wall_time': t_run, 'bag': str(bag), 'png': str(png)},
+         'plant': pl, 'recorder': rc, 'resim': rs_text, 'wall_time': t_run, 'bag': str(bag), 'png': str(png),
+         'compared': [str(b) for b in bags[1:]]},
         indent=1) + '\n')
     return 0

@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     if args.topics:
         ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='1')
-    proc = subprocess.Popen([str(exe), *ros], env=env)
+    proc = subprocess.Popen([str(exe), *ros], env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         return proc.wait()
     except KeyboardInterrupt:  # the terminal's Ctrl-C reached the recorder too; let it finalise

@@ -14,7 +14,8 @@ HELP = 're-simulate a bag: its recorded valve commands through the plant model, 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
     parser.add_argument('--applied', action='store_true',
-                        help="feed the plant's held command (current_commanded) instead of valve_command")
+                        help='feed the current the plant applied (its next plant_state.current) instead '
+                        'of valve_command: separates command timing from the model')
     parser.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                         help='override a plant parameter of the bag (repeatable)')
     parser.add_argument('--namespace', default=None, help='rig namespace (default: the bag has one)')

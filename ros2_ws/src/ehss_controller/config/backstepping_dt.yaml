@@ -5,15 +5,15 @@
   ros__parameters:
     controller: backstepping_dt
     backstepping_dt:
-      c1: 100.0  # [1/s] range [0.1, 2000]
+      c1: 76.63  # [1/s] range [0.1, 2000]
       c2: 400.0  # [1/s] range [0.1, 2000]
-      c3: 500.0  # [1/s] range [0.1, 2000]
+      c3: 400.0  # [1/s] range [0.1, 2000]
       v_max: 1.8  # [m/s] range [0, 10]
-      omega_d: 1.0  # [rad/s] range [0, 1000]
-      gamma_theta: 5.31  # [1/s^2] range [0, 1e+06]
+      omega_d: 20.0  # [rad/s] range [0, 1000]
+      gamma_theta: 0.9549  # [1/s^2] range [0, 1e+06]
       sigma: 0.0  # [1/s] range [0, 100]
       theta_max: 50.0  # [m/s^2] range [0, 10000]
       d_max: 0.5  # [m/s] range [0, 10]
-      k_r: 1879.0  # [m/s^3] range [0, 1e+06]
+      k_r: 1000.0  # [m/s^3] range [0, 1e+06]
       epsilon: 10.0  # [m/s^2] range [0, 1e+06]
       anti_windup: 1  # [-] range [0, 1]

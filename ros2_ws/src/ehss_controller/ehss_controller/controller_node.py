@@ -2,7 +2,8 @@
 
 Thin wrapper around ``ehss_controller.laws`` (the same jitted ``control_step`` the batch simulator runs):
 
-- subscribes ``plant_state``; answers every state with exactly one ``valve_command`` carrying its step;
+- subscribes ``plant_state``; answers every state with exactly one ``valve_command`` carrying its step (a
+  republished state, same step and time, gets the same command again without advancing the law);
   publishes ``reference`` and ``controller_state`` for the same step. The reference is evaluated at the
   plant time ``PlantState.time``, so the node behaves the same in lockstep (sim time) and realtime.
 - parameter ``controller`` (backstepping | smc | pid) swaps the law at run time without a jump in u
@@ -96,9 +97,11 @@ class ControllerNode(Node):
         self._dt_fallback = float(self.get_parameter('dt').value)
         self._bumpless_tau = float(self.get_parameter('bumpless_tau').value)
         self._last_time: float | None = None
+        self._last_cmd: ValveCommand | None = None
         self._meas = np.zeros(3)
         self._ref = np.zeros(4)
         self.answered = 0
+        self.bad_states = 0  # plant states not fed to the law (non-finite input or output)
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         rel = ReliabilityPolicy.RELIABLE if self.get_parameter('qos_reliability').value == 'reliable' \
@@ -165,13 +168,35 @@ class ControllerNode(Node):
         for cs in self._cstate.values():
             laws.reset_cstate(cs)
         self._last_time = None
+        self._last_cmd = None
         response.success = True
         response.message = f'cleared adaptive estimates and integrators (active law {self._law})'
         return response
 
     # ---- control ----------------------------------------------------------------------------------
+    def _hold(self, msg: PlantState, why: str) -> None:
+        """Bad input: answer step ``msg.step`` with the last output; the law does not advance."""
+        self.bad_states += 1
+        if self.bad_states <= 5 or self.bad_states % 1000 == 0:
+            self.get_logger().warning(f'step {msg.step}: {why}; holding u = {self._u_last:.6g} A '
+                                      f'(#{self.bad_states})')
+        cmd = ValveCommand()
+        cmd.header.stamp = msg.header.stamp
+        cmd.step = msg.step
+        cmd.current = float(self._u_last)
+        self.pub_cmd.publish(cmd)
+
     def _on_plant_state(self, msg: PlantState) -> None:
         t = float(msg.time)
+        last = self._last_cmd
+        if last is not None and msg.step == last.step and t == self._last_time:
+            # a republished state (lockstep timeout): answer it again with the same command, the law
+            # must not advance twice on one step
+            self.pub_cmd.publish(last)
+            return
+        if not all(math.isfinite(v) for v in (t, msg.position, msg.velocity, msg.load_pressure)):
+            self._hold(msg, 'non-finite measurement')  # would turn the adaptive state NaN for good
+            return
         dt = self._dt_fallback
         if self._last_time is not None and 0.0 < t - self._last_time <= 1.0:
             dt = t - self._last_time
@@ -195,8 +220,13 @@ class ControllerNode(Node):
             laws.bumpless_init(laws.LAW_IDS[self._law], self._meas, self._ref, self._gains[self._law],
                                self._cstate[self._law], self._nominal, self._u_last, self._bumpless_tau)
         cs = self._cstate[self._law]
+        saved = cs.copy()
         u, u_unl = laws.control_step(laws.LAW_IDS[self._law], self._meas, self._ref, self._gains[self._law],
                                      cs, self._nominal, dt)
+        if not (math.isfinite(u) and np.isfinite(cs).all()):  # e.g. a huge measurement overflowed
+            cs[:] = saved
+            self._hold(msg, 'law output or state not finite')
+            return
         self._u_last = u
 
         cmd = ValveCommand()
@@ -204,6 +234,7 @@ class ControllerNode(Node):
         cmd.step = msg.step
         cmd.current = float(u)
         self.pub_cmd.publish(cmd)
+        self._last_cmd = cmd
         self.answered += 1
 
         ref = Reference()
@@ -229,12 +260,17 @@ class ControllerNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Start the node (``ros2 run ehss_controller controller [--ros-args ...]``)."""
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=argv if argv is not None else sys.argv)
     node = None
     try:
-        node = ControllerNode()
+        try:
+            node = ControllerNode()
+        except (ValueError, OSError, ParameterException) as exc:  # bad start-up parameters: say why
+            print(f'ehss_controller: {exc}', file=sys.stderr, flush=True)
+            return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():

@@ -280,8 +280,11 @@ def _damping(t: float, x2: float, p: np.ndarray) -> float:
     b = _b0_of_t(t, p)
     if p[P_FMAX] != 0.0:
         # even in xi2 so the damping force b*xi2 stays odd (a symmetric cylinder); smooth for RK4
-        s = x2 / p[P_VREF]
-        b += p[P_FMAX] * math.tanh(s * s)
+        if p[P_VREF] > 0.0:
+            s = x2 / p[P_VREF]
+            b += p[P_FMAX] * math.tanh(s * s)
+        else:
+            b += p[P_FMAX]  # v_ref -> 0 limit: delta_f = F_max except at rest
     return b
 
 

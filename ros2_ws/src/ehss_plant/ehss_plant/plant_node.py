@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import json
 import math
 import os
@@ -146,6 +147,8 @@ class PlantNode(Node):
         self._waiting = False
         self._wait_start = 0
         self._exchange = False
+        self._chunk_future = None
+        self._chunk_deadline = 0
         self._started = False
         self._sched = 'SCHED_OTHER'
         self.get_logger().info(
@@ -468,9 +471,13 @@ class PlantNode(Node):
                 return
 
     def warm_up(self) -> None:
-        """Load/compile the jitted kernels before the first deadline (no state change)."""
+        """Load/compile the jitted kernels before the first deadline (no state change), then move every
+        object alive now (numba, numpy, rclpy: ~10^5 objects) out of the garbage collector's reach, so a
+        full collection during the loop costs microseconds, not tens of milliseconds."""
         m.plant_tick(self.x, 0.0, 0.0, self.p, 0.0)
         self._fill_state()
+        gc.collect()
+        gc.freeze()
 
     def _start_clock(self) -> None:
         self._started = True
@@ -580,6 +587,9 @@ class PlantNode(Node):
             return
         self._waiting = True
         self._wait_start = time.monotonic_ns()
+        fut = self._chunk_future
+        if fut is not None and self._wait_start >= self._chunk_deadline and not fut.done():
+            fut.set_result(None)  # spin_lockstep_in: end this executor chunk
 
     def _lockstep_answer(self, u: float, good: bool) -> None:
         """Lockstep: the command answering step k arrived: integrate k -> k+1 and publish k+1."""
@@ -649,17 +659,22 @@ class PlantNode(Node):
             if self._wait_sub(min(wait_ns, max(next_srv - now, 0))):
                 self._take_commands()
 
-    def spin_lockstep_in(self, executor, context=None, should_stop=None) -> None:
+    def spin_lockstep_in(self, executor, context=None, should_stop=None, chunk_s: float = 0.02) -> None:
         """Lockstep driven by an executor that also spins other nodes (e.g. a controller in this process).
 
-        Same callbacks and step logic as ``run``; for composition with an EventsExecutor or
-        SingleThreadedExecutor. ``should_stop()`` ends the loop early.
+        Same callbacks and step logic as ``run``: the command callback integrates and publishes the next
+        step, so the executor runs whole exchanges by itself. It is spun in chunks of at most ``chunk_s``
+        with ``spin_until_future_complete`` (an EventsExecutor then handles every event in C++; its
+        ``spin()`` would never return, and ``spin_once`` per event halves the rate); start-up, timeouts,
+        diagnostics and ``should_stop()`` are checked between chunks.
         """
         if self.mode != 'lockstep':
             raise RuntimeError('spin_lockstep_in needs mode lockstep')
+        from rclpy.task import Future
         context = context or self.context
         self.warm_up()
         self._start_clock()
+        chunk_ns = int(chunk_s * 1e9)
         diag_ns = int(self._cfg['diagnostics_period'] * 1e9)
         mono = time.monotonic_ns
         next_diag = mono() + diag_ns
@@ -669,7 +684,11 @@ class PlantNode(Node):
                 self._diagnostics()
                 next_diag = now + diag_ns
             wait_ns = self._lockstep_housekeeping(now)
-            executor.spin_once(timeout_sec=min(wait_ns, 10_000_000) * 1e-9)
+            timeout_ns = max(min(wait_ns, chunk_ns), 100_000)
+            # an EventsExecutor busy with events never times out: the step path completes the future
+            self._chunk_future, self._chunk_deadline = Future(), now + timeout_ns
+            executor.spin_until_future_complete(self._chunk_future, timeout_sec=timeout_ns * 1e-9)
+            self._chunk_future = None
 
     def _matched(self) -> bool:
         return (self._cfg['autostart'] and self.sub_cmd.get_publisher_count() > 0

@@ -714,6 +714,11 @@ class BagReader:
             elif isinstance(rec, Schema):
                 self.schemas[rec.id] = rec
             elif isinstance(rec, Channel):
+                sch = self.schemas.get(rec.schema_id)
+                if rec.message_encoding != 'cdr' or (sch is not None and sch.encoding != 'ros2msg'):
+                    raise BagError(f'{self.path}: {rec.topic} is not a ROS 2 channel (message encoding '
+                                   f'{rec.message_encoding!r}, schema encoding '
+                                   f'{sch.encoding if sch else None!r}; expected cdr / ros2msg)')
                 self.channels[rec.id] = rec
             elif isinstance(rec, Chunk):  # pragma: no cover - emit_chunks=False
                 continue

@@ -11,7 +11,9 @@ what the publisher sent.
 Parameters (see docs/recording.md): ``output`` bag folder, ``topics`` (names, relative ones resolved
 in the node's namespace; default: everything the lab publishes), ``all_topics``, ``compression``,
 ``chunk_interval`` [s], ``chunk_size`` [bytes], ``overwrite``, ``duration`` [s, 0 = until SIGINT/SIGTERM],
-``queue_depth``. On exit it prints one JSON line ``{"recorder": {...stats}}``.
+``queue_depth``, ``executor``, ``plant_node`` (whose model parameters are stored in the bag's custom_data
+for re-simulation). On exit it prints one JSON line ``{"recorder": {...stats}}``; ``kill -USR1`` dumps
+the threads' stacks.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ class BagRecorder:
 
     def __init__(self, node: Any, output: str | Path, topics: list[str] | None = None, *,
                  all_topics: bool = False, compression: str = 'zstd', chunk_interval: float = 0.5,
-                 chunk_size: int = 1 << 20, overwrite: bool = False, queue_depth: int = 1000,
+                 chunk_size: int = 1 << 20, overwrite: bool = False, queue_depth: int = 10000,
                  use_node_clock: bool = False, custom_data: dict[str, str] | None = None,
                  plant_node: str | None = 'ehss_plant', snapshot_period: float = 5.0) -> None:
         self.node = node
@@ -279,7 +281,8 @@ def _declare(node: Any) -> dict[str, Any]:
         'chunk_size': d('chunk_size', 1 << 20, 'close a chunk at this many uncompressed bytes'),
         'overwrite': d('overwrite', False, 'replace an existing bag folder'),
         'duration': d('duration', 0.0, 'stop after this many seconds [s] (0: until SIGINT/SIGTERM)'),
-        'queue_depth': d('queue_depth', 1000, 'subscription queue depth (keep-last)'),
+        'queue_depth': d('queue_depth', 10000, 'subscription queue depth (keep-last): how many messages per '
+                         'topic may wait while the recorder is starved of CPU (10 s at 1 kHz)'),
         'executor': d('executor', 'events', 'events (rclpy EventsExecutor, least CPU) | single '
                       '(SingleThreadedExecutor)'),
         'plant_node': d('plant_node', 'ehss_plant', 'plant node whose model parameters are stored in '

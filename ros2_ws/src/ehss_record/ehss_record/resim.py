@@ -21,6 +21,7 @@ import numpy as np
 
 from ehss_record.bag import BagError, BagReader, read_metadata
 from ehss_record.recorder_node import PLANT_PARAMS_KEY
+from ehss_record.traces import last_episode
 
 STATE_FIELDS = ('true_load_pressure', 'true_velocity', 'true_position', 'current')
 STATE_UNITS = ('Pa', 'm/s', 'm', 'A')
@@ -62,7 +63,8 @@ def _namespace_topic(reader_topics: set[str], base: str, namespace: str | None) 
 
 
 def load_run(path: str | os.PathLike, namespace: str | None = None) -> dict[str, np.ndarray]:
-    """Per-step arrays of a bag's plant_state and valve_command (decoded with mcap_ros2)."""
+    """Per-step arrays of a bag's plant_state and valve_command (decoded with mcap_ros2), from the
+    last reset on."""
     reader = BagReader(path)
     topics = set(reader.topics())
     ps_topic = _namespace_topic(topics, 'plant_state', namespace)
@@ -76,8 +78,11 @@ def load_run(path: str | os.PathLike, namespace: str | None = None) -> dict[str,
         else:
             vc['step'].append(msg.step)
             vc['current'].append(msg.current)
-    out = {f'ps_{k}': np.asarray(v) for k, v in ps.items()}
-    out.update({f'vc_{k}': np.asarray(v) for k, v in vc.items()})
+    # the last episode only: a reset restarts the step counter
+    i0 = last_episode(np.asarray(ps['step']))
+    j0 = last_episode(np.asarray(vc['step'])) if vc['step'] else 0
+    out = {f'ps_{k}': np.asarray(v)[i0:] for k, v in ps.items()}
+    out.update({f'vc_{k}': np.asarray(v)[j0:] for k, v in vc.items()})
     return out
 
 
@@ -104,8 +109,8 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
     """Re-simulate a bag and return the largest deviations from its recorded plant states.
 
     ``command_source``: ``valve_command`` (the command that answered each step, as the controller
-    sent it) or ``applied`` (the plant's ``current_commanded`` of the next step: what a realtime
-    plant really held over the tick).
+    sent it) or ``applied`` (the current the plant reports for the next step: what a realtime plant
+    really held over the tick, after limit and watchdog).
     """
     from ehss_plant.model import PlantParams, run_ticks
     from ehss_plant.scenario import draw_streams
@@ -145,8 +150,10 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
                 missing += 1
                 c = held
             U[j] = held = c
-    else:
-        U = run['ps_current_commanded'][idx][1:].astype(float)
+    else:  # what the plant applied over tick k: the current it reports at k+1 (the held command when
+        # the spool lag is off, 0 while the watchdog holds the valve), else its last accepted command
+        col = 'ps_current' if params.spool_tau <= 0 else 'ps_current_commanded'
+        U = run[col][idx][1:].astype(float)
         missing = 0
     streams = draw_streams(params, n, params.seed, start=k0)
     sim = run_ticks(rec[0].copy(), U, k0 * params.dt, params.pack(), streams.d_rand)
@@ -159,5 +166,5 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
         res.max_abs[name] = float(dev[i, j])
         res.max_rel[name] = float(dev[i, j] / scale[j])
         res.at_step[name] = int(k0 + i)
-    res.exact = all(v <= 1e-9 for v in res.max_rel.values())
+    res.exact = all(v <= 1e-9 for v in res.max_rel.values())  # False for NaN (a diverged run)
     return res

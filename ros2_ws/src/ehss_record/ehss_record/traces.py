@@ -46,7 +46,7 @@ def _topic(topics: set[str], base: str) -> str | None:
     return hits[0] if hits else None
 
 
-def _last_episode(steps: np.ndarray) -> int:
+def last_episode(steps: np.ndarray) -> int:
     """Index where the last run of increasing steps starts (after the last reset)."""
     drops = np.nonzero(np.diff(steps.astype(np.int64)) < 0)[0]
     return int(drops[-1] + 1) if drops.size else 0
@@ -86,7 +86,7 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
         for f in c:
             c[f].append(getattr(msg, f))
     ps = {k: np.asarray(v) for k, v in cols['plant_state'].items()}
-    i0 = _last_episode(ps['step'])
+    i0 = last_episode(ps['step'])
     ps = {k: v[i0:] for k, v in ps.items()}
     # keep the last message per step (a lockstep plant republishes a state after a timeout)
     steps, first_idx = np.unique(ps['step'][::-1], return_index=True)
@@ -106,7 +106,7 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
             return out
         s = np.asarray(c['step'])
         v = np.asarray(c[fld], dtype=object if fld == 'controller' else float)
-        j0 = _last_episode(s)
+        j0 = last_episode(s)
         s, v = s[j0:], v[j0:]
         pos = np.searchsorted(steps, s)
         ok = (pos < steps.size) & (steps[np.minimum(pos, steps.size - 1)] == s)

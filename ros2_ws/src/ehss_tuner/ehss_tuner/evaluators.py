@@ -3,11 +3,12 @@
 - :class:`ModelEvaluator` (``model``): the plant and control-law kernels themselves, through
   ``ehss_controller.closed_loop.simulate_batch`` -- a whole ABC phase is one batch.  Parallelism:
   ``parallel='threads'`` (default) runs the batch in one numba kernel whose ``prange`` spreads the
-  episodes over the cores; ``'processes'`` splits the batch over a fork-based process pool;
+  episodes over the cores; ``'processes'`` splits the batch over a spawn-based process pool (numba's
+  thread pool is not fork-safe);
   ``dask_address`` (or a ``distributed.Client``) spreads chunks over a Dask cluster.  Workers score their
   episodes locally and return only the metrics (no traces over the wire).
-- :class:`HilEvaluator` (``hil``) lives in :mod:`ehss_tuner.hil`: every candidate is a lockstep episode
-  over ROS (it needs rclpy, so it is kept out of this pure module).
+- :class:`HilEvaluator` (``hil``): every candidate is a lockstep episode over ROS with the plant and
+  controller nodes; rclpy is imported only when one is created, so the rest of the module stays pure.
 
 All candidates of one evaluation use the same scenario seed (common random numbers): differences in
 objective come from the gains, not from the noise draw.
@@ -87,7 +88,8 @@ def score_batch(spec: EpisodeSpec, G: np.ndarray) -> dict[str, np.ndarray]:
     """Simulate the episodes of gain rows ``G`` (m, G) and return objective + metrics arrays (m,)."""
     from ehss_controller.closed_loop import simulate_batch
     tr = simulate_batch(spec.law, np.ascontiguousarray(G, dtype=float), spec.resolved_plant(),
-                        spec.reference or None, spec.duration, spec.control_rate_hz, int(spec.seed))
+                        spec.reference or None, spec.duration, spec.control_rate_hz, int(spec.seed),
+                        record_estimates=False)  # the objective needs no estimate traces
     out = metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated, current_limit=tr.current_limit,
                   gamma1=spec.gamma1, gamma2=spec.gamma2)
     out['diverged'] = tr.diverged.astype(float)
@@ -401,15 +403,19 @@ class HilEvaluator:
         for k, v in vals.items():
             cparams[f'{law}.{k}'] = int(round(v)) if specs[k].integer else float(v)
         self._set(self.cli_ctrl_set, cparams, 'set controller parameters')
-        res = self._call(self.cli_ctrl_reset, self._Trigger.Request(), 'reset controller')
-        if not res.success:
-            raise EpisodeError(f'reset controller: {res.message}')
-        self._states.clear()
-        self._cmds.clear()
-        req = self._ResetPlant.Request(scope=0, seed_offset=seed)
-        res = self._call(self.cli_plant_reset, req, 'reset plant')
-        if res.result.result != 1:
-            raise EpisodeError(f'reset plant: {res.result.error_message}')
+        # Priming exchange: the controller node re-initialises bumplessly (towards its last output) on the
+        # first state after a gain change, even after ehss_controller/reset; two throw-away steps consume
+        # that, then both nodes are reset again, so every episode starts from the same clean state.
+        self._reset_both(seed)
+        self._collect = True
+        self._set(self.cli_plant_set, {'max_steps': 1, 'paused': False}, 'prime plant')
+        primed = self._spin_until(lambda: 1 in self._states and 1 in self._cmds, self.timeout)
+        self._collect = False
+        if not primed:
+            raise EpisodeError(f'priming exchange timed out after {self.timeout} s '
+                               '(is a controller running?)')
+        self._set(self.cli_plant_set, {'paused': True}, 'pause plant')
+        self._reset_both(seed)
         writer = None
         if record_path:
             writer = self._open_bag(record_path)
@@ -444,6 +450,17 @@ class HilEvaluator:
         out['record_path'] = record_path
         self.evaluations += 1
         return out
+
+    def _reset_both(self, seed: int) -> None:
+        res = self._call(self.cli_ctrl_reset, self._Trigger.Request(), 'reset controller')
+        if not res.success:
+            raise EpisodeError(f'reset controller: {res.message}')
+        req = self._ResetPlant.Request(scope=0, seed_offset=int(seed))
+        res = self._call(self.cli_plant_reset, req, 'reset plant')
+        if res.result.result != 1:
+            raise EpisodeError(f'reset plant: {res.result.error_message}')
+        self._states.clear()
+        self._cmds.clear()
 
     def _open_bag(self, path: str):
         from ehss_record.bag import BagWriter

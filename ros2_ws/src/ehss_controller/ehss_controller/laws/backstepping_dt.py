@@ -68,9 +68,9 @@ N_THETA = 5
 # cstate layout of this law (C_LAW .. CSTATE_SIZE - 1)
 DH = C_LAW                  # d_hat [m/s]
 TH = C_LAW + 1              # theta_hat[0..4] [m/s^2]
-XH = C_LAW + 1 + N_THETA    # observer position xi1_hat [m]
+XH = C_LAW + 1 + N_THETA    # observer position xi1_hat [m] (XH = V_PREV = 0 exactly: not yet initialised)
 V_PREV = XH + 1             # previous measured velocity [m/s] (trapezoidal observer prediction)
-OBS_ON = XH + 2             # 1 once the observer is initialised from the measurement
+DH_DOT = XH + 2             # d_hat_dot of the last observer update [m/s^2]
 
 
 @numba.njit(cache=True)
@@ -112,6 +112,40 @@ def valve_inverse(q: float, xi3: float, k: float, alpha: float, gamma: float, pd
     else:
         v = (root - b) / (2.0 * a)
     return sgn * v
+
+
+@numba.njit(cache=True)
+def _observe(cstate: np.ndarray, xi1: float, xi2: float, dh: float, wo: float, dmax: float,
+             dt: float) -> None:
+    """One period of the disturbance observer (D4) with |d_hat| <= d_max; starts at the measurement.
+
+    Re-synchronises (no d_hat update) when the innovation exceeds 4 d_max/l1 + 1 mm, which is more than a
+    bounded d can cause; this happens with a stale state, e.g. on re-entry after a controller swap."""
+    if cstate[XH] == 0.0 and cstate[V_PREV] == 0.0:     # fresh state: start at the measurement
+        cstate[XH] = xi1
+        cstate[V_PREV] = xi2
+        cstate[DH_DOT] = 0.0
+        return
+    l1 = 2.0 * wo
+    l2 = wo * wo
+    xh = cstate[XH] + dt * (0.5 * (cstate[V_PREV] + xi2) + dh)
+    eo = xi1 - xh
+    cstate[V_PREV] = xi2
+    if l1 <= 0.0 or abs(eo) > 4.0 * dmax / l1 + 1e-3:
+        cstate[XH] = xi1
+        cstate[DH_DOT] = 0.0
+        return
+    cstate[XH] = xh + dt * l1 * eo
+    dh_dot = l2 * eo
+    dh_new = dh + dt * dh_dot
+    if dh_new > dmax:
+        dh_new = dmax
+        dh_dot = 0.0
+    elif dh_new < -dmax:
+        dh_new = -dmax
+        dh_dot = 0.0
+    cstate[DH] = dh_new
+    cstate[DH_DOT] = dh_dot
 
 
 @numba.njit(cache=True)
@@ -165,32 +199,10 @@ def backstepping_dt_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
     if gains[BSD_AW] != 0.0 and lim > 0.0 and abs(cstate[C_U_PREV]) >= lim * (1.0 - 1e-12):
         adapt = 0.0
 
-    # disturbance observer (D4): xi1_hat_dot = xi2 + d_hat + l1 e_o, d_hat_dot = l2 e_o, e_o = xi1 - xi1_hat;
-    # predictor-corrector at the sample: trapezoidal prediction over the last period, then correction
-    l1 = 2.0 * wo
-    l2 = wo * wo
-    if cstate[OBS_ON] == 0.0:
-        cstate[XH] = xi1
-        cstate[V_PREV] = xi2
-        if dt > 0.0:
-            cstate[OBS_ON] = 1.0
-    eo = 0.0
-    if dt > 0.0 and cstate[OBS_ON] != 0.0:
-        xh = cstate[XH] + dt * (0.5 * (cstate[V_PREV] + xi2) + dh)
-        eo = xi1 - xh
-        cstate[XH] = xh + dt * l1 * eo
-        dh_new = dh + dt * l2 * eo
-        if dh_new > dmax:
-            dh_new = dmax
-        elif dh_new < -dmax:
-            dh_new = -dmax
-        cstate[V_PREV] = xi2
-        cstate[DH] = dh_new
-        dh = dh_new
-    dh_dot = l2 * eo
-    if (dh >= dmax and dh_dot > 0.0) or (dh <= -dmax and dh_dot < 0.0):
-        dh_dot = 0.0
-    dh_ddot = -l1 * dh_dot          # certainty equivalent (e_o_dot = -l1 e_o when d_tilde = 0)
+    # disturbance estimate (D4) of the last update: the output of this tick depends on the state at entry
+    # only (the observer runs after u, below), so a dry run (dt = 0, bumpless_init) gives the same u
+    dh_dot = cstate[DH_DOT]
+    dh_ddot = -2.0 * wo * dh_dot    # certainty equivalent (e_o_dot = -l1 e_o when d_tilde = 0)
 
     # step 1 (D3): bounded virtual velocity
     z1 = xi1 - r
@@ -233,6 +245,10 @@ def backstepping_dt_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
     xi3_dot = (-z2 - c3 * z3 - kr * sw + alpha2_dot - P2 * a_hat - P1 * (xi2 + dh)) / P3
     u = valve_inverse(xi3_dot / ah + S * xi2, xi3, k, nominal[N_ALPHA], nominal[N_GAMMA], pd)
 
+    # disturbance observer (D4): xi1_hat_dot = xi2 + d_hat + l1 e_o, d_hat_dot = l2 e_o, e_o = xi1 - xi1_hat;
+    # predictor-corrector at the sample (trapezoidal prediction over the last period, then correction)
+    if dt > 0.0:
+        _observe(cstate, xi1, xi2, dh, wo, dmax, dt)
     # adaptation (D8): explicit Euler over one control period, projection onto the box
     if adapt != 0.0 and dt > 0.0 and gth != 0.0:
         _adapt(cstate, TH, t0, ps0, z2, gth, sig, thmax, dt)
