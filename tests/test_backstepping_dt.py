@@ -83,8 +83,10 @@ def test_smooth_and_off_the_limit_in_steady_state(ref):
     # round-off: on the sines both carry the same feed-forward current wave)
     tv, tv_smc = m['tv_u_per_s_ss'], smc['tv_u_per_s_ss']
     assert tv <= 1.05 * tv_smc + 1e-6, (tv, tv_smc)
-    # no chattering at all: u never reverses direction tick to tick in steady state more than the reference
+    # no chattering: u rarely reverses direction from one tick to the next in steady state (steps of less
+    # than 1 nA -- float round-off on a constant command -- are not counted)
     du = np.diff(tr.u[0, ss])
+    du = np.where(np.abs(du) > 1e-9, du, 0.0)
     flips = np.mean(np.sign(du[1:]) * np.sign(du[:-1]) < 0)
     assert flips < 0.05, flips
 

@@ -22,7 +22,10 @@ pytestmark = pytest.mark.ros
 NS = '/ehss'
 SCENARIO = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'disturbance:=random', '-p',
             'dist_amplitude:=0.02', '-p', 'dist_freq:=100.0', '-p', 'noise_position:=1e-5', '-p',
-            'noise_velocity:=1e-4', '-p', 'noise_pressure:=1000.0', '-p', 'seed:=5', '-p', 'qos_depth:=2000']
+            'noise_velocity:=1e-4', '-p', 'noise_pressure:=1000.0', '-p', 'seed:=5', '-p', 'qos_depth:=2000',
+            # a state is republished after lockstep_timeout without an answer (the recorder would then
+            # hold it twice): on this loaded machine a first answer can take over a second
+            '-p', 'lockstep_timeout:=60.0']
 N_STEPS = 300
 LAB = [f'{NS}/plant_state', f'{NS}/valve_command', f'{NS}/joint_states', f'{NS}/reference',
        f'{NS}/controller_state', '/clock']
@@ -77,44 +80,74 @@ def _episode(executor, node, client, seed: int, tuner_bag: Path, rec_bag: Path) 
     return {'objective': res.objective, 'recorder': stats[-1]}
 
 
-def _payloads(bag: Path, with_times: bool) -> dict[str, list]:
+def _plain(v):
+    """A decoded (mcap_ros2 dynamic) message as nested plain Python values."""
+    if hasattr(v, '__slots__'):
+        return {k: _plain(getattr(v, k)) for k in v.__slots__}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _read(bag: Path) -> tuple[dict[str, list], dict[str, list]]:
+    """(topic -> [(log time, raw CDR bytes)], topic -> [decoded message as plain values])."""
     from ehss_record.bag import BagReader
-    out: dict[str, list] = {}
-    for m in BagReader(bag).messages():
-        out.setdefault(m.topic, []).append((m.log_time, m.data) if with_times else m.data)
-    return out
+    raw: dict[str, list] = {}
+    dec: dict[str, list] = {}
+    for m, msg in BagReader(bag).decoded():
+        raw.setdefault(m.topic, []).append((m.log_time, m.data))
+        dec.setdefault(m.topic, []).append(_plain(msg))
+    return raw, dec
+
+
+def _episode_part(msgs: list[dict]) -> list[dict]:
+    """The messages from the last plant time 0 on: the episode after the tuner's last reset (the HIL
+    evaluator may first run a one-step priming exchange, which the recorder also sees)."""
+    def t0(m: dict) -> bool:
+        st = m['clock'] if 'clock' in m else m['header']['stamp']
+        return st['sec'] == 0 and st['nanosec'] == 0
+    starts = [i for i, m in enumerate(msgs) if t0(m)]
+    return msgs[starts[-1]:] if starts else []
+
+
+def _same_outside_padding(a: bytes, b: bytes) -> bool:
+    """Equal except bytes 17..19: the CDR alignment after header.frame_id ('' -> 1 byte) before the
+    uint64 step, which Fast DDS leaves uninitialised (so raw payloads of equal messages may differ)."""
+    return len(a) == len(b) and a[:17] == b[:17] and a[20:] == b[20:]
 
 
 def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp_path: Path) -> None:
     from rclpy.node import Node
 
     from ehss_msgs.srv import RunEpisode
-    from ehss_record.bag import BagReader
     context, executor = ros_context
     node = Node('test_determinism', context=context)
     executor.add_node(node)
     client = node.create_client(RunEpisode, f'{NS}/ehss_tuner/run_episode')
     runs = {name: _episode(executor, node, client, seed, tmp_path / f'tuner_{name}', tmp_path / f'rec_{name}')
             for name, seed in (('a', 3), ('b', 3), ('c', 4))}
+    ps, vc = f'{NS}/plant_state', f'{NS}/valve_command'
     # the tuner's own bags: plant_state + valve_command of steps 0..N, log time = plant time
-    ta, tb, tc = (_payloads(tmp_path / f'tuner_{n}', True) for n in 'abc')
-    assert {t: len(v) for t, v in ta.items()} == {f'{NS}/plant_state': N_STEPS + 1,
-                                                   f'{NS}/valve_command': N_STEPS + 1}
-    assert ta == tb
-    assert ta[f'{NS}/plant_state'] != tc[f'{NS}/plant_state']  # another seed: other noise/disturbance
+    (ta_raw, ta), (tb_raw, tb), (_, tc) = (_read(tmp_path / f'tuner_{n}') for n in 'abc')
+    assert {t: len(v) for t, v in ta.items()} == {ps: N_STEPS + 1, vc: N_STEPS + 1}
+    assert ta == tb  # every field of every message
+    for topic in (ps, vc):
+        assert [t for t, _ in ta_raw[topic]] == [t for t, _ in tb_raw[topic]]  # log times
+        assert all(_same_outside_padding(x, y) for (_, x), (_, y) in zip(ta_raw[topic], tb_raw[topic],
+                                                                          strict=True)), topic
+    assert ta[ps] != tc[ps]  # another seed: other noise and disturbance
     assert runs['a']['objective'] == runs['b']['objective'] != runs['c']['objective']
-    # the recorder's bags: every lab topic, payloads equal message for message
-    ra, rb, rc = (_payloads(tmp_path / f'rec_{n}', False) for n in 'abc')
+    # the recorder's bags: every lab topic, message for message
+    (ra_raw, ra), (_, rb), (_, rc) = (_read(tmp_path / f'rec_{n}') for n in 'abc')
     for run in runs.values():
         gaps = {t: s['step_gaps'] for t, s in run['recorder']['topics'].items()}
-        assert gaps[f'{NS}/plant_state'] == 0 and gaps[f'{NS}/valve_command'] == 0, gaps
+        assert gaps[ps] == 0 and gaps[vc] == 0, gaps
     assert set(ra) == set(LAB) == set(rb)
+    ra, rb, rc = ({t: _episode_part(v) for t, v in r.items()} for r in (ra, rb, rc))
     for topic in LAB:
-        assert ra[topic] == rb[topic], topic
-    assert len(ra[f'{NS}/plant_state']) == N_STEPS + 1
-    # ... and they carry the very states the tuner saw
-    assert ra[f'{NS}/plant_state'] == [d for _t, d in ta[f'{NS}/plant_state']]
-    assert ra[f'{NS}/plant_state'] != rc[f'{NS}/plant_state']
-    decoded = [m for _r, m in BagReader(tmp_path / 'rec_a').decoded([f'{NS}/plant_state'])]
-    assert [m.step for m in decoded] == list(range(N_STEPS + 1))
-    assert decoded[-1].true_position > 0.0 and decoded[-1].position != decoded[-1].true_position
+        assert len(ra[topic]) >= N_STEPS and ra[topic] == rb[topic], topic
+    assert [m['step'] for m in ra[ps]] == list(range(N_STEPS + 1))
+    assert ra[ps] == ta[ps]  # the very states the tuner saw
+    assert ra[ps] != rc[ps]
+    last = ra[ps][-1]
+    assert last['true_position'] > 0.0 and last['position'] != last['true_position']  # noise is on

@@ -358,6 +358,13 @@ def test_realtime_watchdog_resume_and_summary(context, tmp_path):
             h.executor.spin_once(timeout_sec=0.002)
         assert h.spin_until(lambda: not h.states[-1].valve_closed_by_watchdog
                             and h.states[-1].current == -2e-3, 3.0)
+        # the watchdog timeout is a run-time parameter: 0 turns it off (last good command held) and back on
+        assert all(r.successful for r in h.set_params(watchdog_timeout=0.0))
+        h.spin_until(lambda: False, 0.3)  # no commands for 3 timeouts
+        assert not h.states[-1].valve_closed_by_watchdog and h.states[-1].current == -2e-3
+        assert all(r.successful for r in h.set_params(watchdog_timeout=0.1))
+        assert h.spin_until(lambda: h.states[-1].valve_closed_by_watchdog
+                            and h.states[-1].current == 0.0, 3.0)
         # realtime rejects lockstep-only service calls with a reason
         r = h.call('step', steps=1, use_current=False, current=0.0)
         assert r.result.result == Result.RESULT_INCORRECT_STATE and 'lockstep' in r.result.error_message

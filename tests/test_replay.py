@@ -140,7 +140,7 @@ def test_replay_loops_and_publishes_clock_from_the_log(ros_context, tmp_bag_dir:
 # ------------------------------------------------------------------------------ re-simulation
 
 
-def _model_bag(path: Path, params, n: int, custom: dict | None) -> None:
+def _model_bag(path: Path, params, n: int, custom: dict | None, nan_from: int | None = None) -> None:
     """A bag of what a lockstep plant would publish: states from run_ticks, commands per step."""
     from ehss_msgs.msg import PlantState, ValveCommand
     from ehss_plant.model import run_ticks
@@ -149,6 +149,8 @@ def _model_bag(path: Path, params, n: int, custom: dict | None) -> None:
     rng = np.random.default_rng(3)
     U = np.clip(np.cumsum(rng.normal(0, 2e-4, n)), -0.01, 0.01)
     X = run_ticks(params.initial_state(), U, 0.0, params.pack(), draw_streams(params, n, params.seed).d_rand)
+    if nan_from is not None:
+        X[nan_from:, :3] = np.nan  # a plant that diverged
     with BagWriter(path, {PS: ('ehss_msgs/msg/PlantState', None), VC: ('ehss_msgs/msg/ValveCommand', None)},
                    custom_data=custom) as bag:
         for k in range(n + 1):
@@ -175,6 +177,10 @@ def test_resim_of_a_lockstep_bag_is_exact_and_detects_a_wrong_model(tmp_bag_dir:
     assert not wrong.exact and wrong.max_rel['true_position'] > 1e-6
     other_seed = resimulate(tmp_bag_dir / 'ls', params.replace(seed=12))
     assert other_seed.max_abs['true_position'] > 1e-6
+    # a recorded plant that diverged is compared up to its last finite state, and says where
+    _model_bag(tmp_bag_dir / 'nan', params, 2000, custom, nan_from=1500)
+    res = resimulate(tmp_bag_dir / 'nan')
+    assert res.exact and res.steps == 1499 and res.nonfinite_from_step == 1500
 
 
 @pytest.mark.ros

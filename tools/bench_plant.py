@@ -394,9 +394,9 @@ def run_plant_realtime(duration: float, extra: list[str]) -> dict:
             'controller_answered': e.get('answered'), 'controller_rate_hz': e.get('rate_hz')}
 
 
-def run_plant_lockstep(duration: float) -> dict:
+def run_plant_lockstep(duration: float, extra: tuple[str, ...] = ()) -> dict:
     summary = Path(tempfile.mkstemp(suffix='.json')[1])
-    plant = _start_plant(['-p', 'mode:=lockstep', '-p', 'lockstep_timeout:=2.0'], summary)
+    plant = _start_plant(['-p', 'mode:=lockstep', '-p', 'lockstep_timeout:=2.0', *extra], summary)
     e = run_child('echo', timeout=60, duration=duration, warmup=0.5)
     _stop(plant)
     try:

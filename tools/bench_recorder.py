@@ -217,7 +217,7 @@ def main() -> int:
         'name': 'recorder', 'figure': 'recorder CPU per recorded message [us] vs raw rclpy subscription',
         'repeats': repeats, 'seconds_per_run': seconds,
         'machine': {'platform': platform.platform(), 'cpus': os.cpu_count(),
-                    'python': platform.python_version()},
+                    'python': platform.python_version(), 'load_average_at_end': os.getloadavg()},
         'results': results}, indent=1) + '\n')
     print(f'wrote {out}')
     return 0

@@ -184,8 +184,12 @@ def main(argv: list[str] | None = None) -> int:
           f'solve_ivp {ivp_obj:.10g} '
           f'(rel. diff {abs(model_short - ivp_obj) / abs(ivp_obj):.2e}); solve_ivp {nfev} rhs calls')
     target_ok = run_full < 60.0
-    print(f'[{"PASS" if target_ok else "FAIL"}] paper run < 60 s: {run_full:.1f} s'
+    cores = os.cpu_count() or 1
+    idle_est = run_cpu * scale / cores  # what the run costs on otherwise idle cores
+    print(f'[{"PASS" if target_ok else "FAIL"}] paper run < 60 s: {run_full:.1f} s wall'
           + ('' if cycles == 100 else f' (extrapolated from {cycles} cycles)'))
+    print(f'[{"PASS" if idle_est < 60.0 else "FAIL"}] paper run < 60 s on idle cores (CPU time / {cores} '
+          f'cores): {idle_est:.1f} s')
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -210,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
         'accuracy': {'window_s': args.ivp_seconds, 'model_objective': model_short, 'ivp_objective': ivp_obj,
                      'rel_diff': abs(model_short - ivp_obj) / abs(ivp_obj), 'model_wall_s': model_short_wall,
                      'ivp_rhs_calls': nfev},
-        'pass': {'paper_run_under_60s': bool(target_ok)},
+        'pass': {'paper_run_under_60s': bool(target_ok),
+                 'paper_run_under_60s_idle_cores': bool(idle_est < 60.0)},
+        'idle_core_estimate_s': idle_est,
     }, indent=1) + '\n')
     print(f'wrote {out}')
     return 0

@@ -30,7 +30,7 @@ Sections:
    temperature ramp 2..12 s, stiffness step +5000 N/m at 10 s, d = 0.1 m/s) on all four references;
    d = 0.1 m/s on all four; sensor noise; control rates 1..20 kHz. Adaptive estimates: min/max over the run.
 
-Usage: tools/study_backstepping_dt.py [--colony 20] [--cycles 25] [--seed 1] [--write-config] [--quick]
+Usage: tools/study_backstepping_dt.py [--colony 30] [--cycles 30] [--seed 1] [--write-config] [--quick]
 """
 from __future__ import annotations
 
@@ -233,8 +233,8 @@ def shipped_gains() -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--colony', type=int, default=20)
-    ap.add_argument('--cycles', type=int, default=25)
+    ap.add_argument('--colony', type=int, default=30)
+    ap.add_argument('--cycles', type=int, default=30)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--write-config', action='store_true', help='write the joint ABC optimum to the YAML')
     ap.add_argument('--quick', action='store_true', help='tiny budget (smoke run; numbers not for the docs)')

@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--lockstep', action='store_true',
                         help='plant in lockstep mode (deterministic, as fast as the loop allows)')
     parser.add_argument('--duration', type=float, default=20.0, help='episode length [s] (default 20)')
-    parser.add_argument('--controller', default='backstepping', help='backstepping | smc | pid')
+    parser.add_argument('--controller', default='backstepping',
+                        help='backstepping | smc | pid | backstepping_dt')
     parser.add_argument('--reference', default=None,
                         help="controller reference spec (default: the controller's, step:0.2)")
     parser.add_argument('--disturbance', type=float, default=0.1,
@@ -242,6 +243,9 @@ def format_summary(args: argparse.Namespace, mode: str, sc: dict, pl: dict, rc: 
         f"{rc.get('step_gaps', 'n/a')} lost (step gaps)",
         f"                      for the score: {info.get('interpolated_states', 0)} states interpolated, "
         f"{info.get('filled_references', 0)} references and {info.get('filled_commands', 0)} commands held",
+        *([f"WARNING               the plant state is not finite from step {info['nonfinite_from_step']} "
+           "(the plant diverged; see logs/plant.log)"] if info.get('nonfinite_from_step') is not None
+          else []),
         f"re-simulation         {rs_text}",
         f"bag                   {bag}",
         f"figure                {png}",
@@ -378,6 +382,8 @@ def run(args: argparse.Namespace) -> int:
         rs_text = (f'max |dx3| {rs.max_abs["true_position"]:.3g} m, '
                    f'|dx1| {rs.max_abs["true_load_pressure"]:.3g} Pa over {rs.steps} steps '
                    f'({"exact" if rs.exact else "not exact"})')
+        if rs.nonfinite_from_step is not None:
+            rs_text += f' (up to step {rs.nonfinite_from_step}, where the recorded plant diverged)'
         if mode == 'realtime':  # the plant held whatever command had arrived: feed that instead
             ra = resimulate(bag, command_source='applied')
             rs_text += (f'; with the commands the plant held: max |dx3| {ra.max_abs["true_position"]:.3g} m'

@@ -5,12 +5,12 @@
   ros__parameters:
     controller: backstepping_dt
     backstepping_dt:
-      c1: 76.63  # [1/s] range [0.1, 2000]
+      c1: 78.19  # [1/s] range [0.1, 2000]
       c2: 400.0  # [1/s] range [0.1, 2000]
       c3: 400.0  # [1/s] range [0.1, 2000]
       v_max: 1.8  # [m/s] range [0, 10]
       omega_d: 20.0  # [rad/s] range [0, 1000]
-      gamma_theta: 0.9549  # [1/s^2] range [0, 1e+06]
+      gamma_theta: 15.43  # [1/s^2] range [0, 1e+06]
       sigma: 0.0  # [1/s] range [0, 100]
       theta_max: 50.0  # [m/s^2] range [0, 10000]
       d_max: 0.5  # [m/s] range [0, 10]

@@ -2,7 +2,7 @@
 #   ros2 run ehss_controller controller --ros-args --params-file config/controller.yaml
 /**:
   ros__parameters:
-    controller: 'backstepping'  # active control law: backstepping | smc | pid (bumpless swap at run time)
+    controller: 'backstepping'  # active control law: backstepping | smc | pid | backstepping_dt (bumpless swap at run time)
     reference: 'step:amplitude=0.2,t0=0'  # reference profile spec, e.g. step:0.2, step:0.3, sine:0.05,1, multisine:0.05, chirp:0.05,0.1,2,20, smooth_
     current_limit: 0.01  # controller current limit |u| <= current_limit [A] (0 = off)
     bumpless_tau: 0.05  # decay time constant of the bumpless-transfer offset after a law swap [s]

@@ -6,8 +6,8 @@ Thin wrapper around ``ehss_controller.laws`` (the same jitted ``control_step`` t
   republished state, same step and time, gets the same command again without advancing the law);
   publishes ``reference`` and ``controller_state`` for the same step. The reference is evaluated at the
   plant time ``PlantState.time``, so the node behaves the same in lockstep (sim time) and realtime.
-- parameter ``controller`` (backstepping | smc | pid) swaps the law at run time without a jump in u
-  (``laws.bumpless_init``: the new law starts from the present output and state).
+- parameter ``controller`` (backstepping | smc | pid | backstepping_dt) swaps the law at run time
+  without a jump in u (``laws.bumpless_init``: the new law starts from the present output and state).
 - every gain is a declared parameter ``<law>.<gain>`` with range and description from ``laws.GAIN_TABLE``;
   settable at run time (a change of the active law's gain is also applied bumplessly) and from a YAML
   params file (config/controller.yaml); invalid values are refused with a reason and the old value kept.
@@ -34,8 +34,8 @@ from .reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate_one
 
 NODE_PARAMS = {
     # name: (default, description, range or None)
-    'controller': ('backstepping', 'active control law: backstepping | smc | pid (bumpless swap at run time)',
-                   None),
+    'controller': ('backstepping', 'active control law: backstepping | smc | pid | backstepping_dt'
+                   ' (bumpless swap at run time)', None),
     'reference': (str(DEFAULT_REFERENCE), 'reference profile spec, e.g. step:0.2, step:0.3, sine:0.05,1, '
                   'multisine:0.05, chirp:0.05,0.1,2,20, smooth_step:0.2,0.5, csv:/path.csv', None),
     'current_limit': (laws.DEFAULT_CURRENT_LIMIT,
@@ -61,7 +61,8 @@ class ControllerNode(Node):
                 d.floating_point_range = [FloatingPointRange(from_value=rng[0], to_value=rng[1], step=0.0)]
             self.declare_parameter(name, default, d)
         self.declare_parameter('qos_reliability', 'reliable', ParameterDescriptor(
-            description='QoS reliability of plant_state / valve_command: reliable | best_effort',
+            description='QoS reliability of plant_state / valve_command / reference / controller_state:'
+                        ' reliable | best_effort',
             read_only=True))
         self.declare_parameter('qos_depth', 10, ParameterDescriptor(
             description='QoS history depth', read_only=True,
@@ -109,8 +110,9 @@ class ControllerNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(self.get_parameter('qos_depth').value),
                          reliability=rel)
         self.pub_cmd = self.create_publisher(ValveCommand, 'valve_command', qos)
-        self.pub_ref = self.create_publisher(Reference, 'reference', 10)
-        self.pub_state = self.create_publisher(ControllerState, 'controller_state', 10)
+        # same depth as the command stream: a recorder starved for a few ms must not lose samples
+        self.pub_ref = self.create_publisher(Reference, 'reference', qos)
+        self.pub_state = self.create_publisher(ControllerState, 'controller_state', qos)
         self.sub_state = self.create_subscription(PlantState, 'plant_state', self._on_plant_state, qos)
         self.srv_reset = self.create_service(Trigger, 'ehss_controller/reset', self._on_reset)
         self.get_logger().info(f'controller {self._law}, reference {self._spec}, '

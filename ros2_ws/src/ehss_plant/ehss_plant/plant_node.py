@@ -528,7 +528,6 @@ class PlantNode(Node):
         period = self.dt_ns
         busy = int(self._cfg['rt_busy_wait_us']) * 1000
         diag_ns = int(self._cfg['diagnostics_period'] * 1e9)
-        wd = self._cfg['watchdog_timeout']
         mono = time.monotonic_ns
         deadline = mono() + period
         next_diag = deadline + diag_ns
@@ -550,14 +549,16 @@ class PlantNode(Node):
             self._take_commands()
             if self.k > 0 and self._answered < self.k - 1:
                 self.c['missing_commands'] += 1
-            # watchdog
+            # watchdog (timeout may be changed at run time)
+            wd = self._cfg['watchdog_timeout']
             if wd > 0.0:
                 stale = self._last_good_ns is None or (wake - self._last_good_ns) > wd * 1e9
                 if stale and not self._watchdog_closed:
                     self._watchdog_closed = True
                     self.c['watchdog_trips'] += 1
                     self.get_logger().warning(f'no good command for {wd} s: valve closed (u = 0)')
-                wd = self._cfg['watchdog_timeout']
+            elif self._watchdog_closed:
+                self._watchdog_closed = False  # watchdog switched off: hold the last good command again
             u = 0.0 if self._watchdog_closed else self.u_good
             self._publish_state()
             self._integrate(u)

@@ -40,6 +40,7 @@ class ResimResult:
     params_source: str = ''
     command_source: str = ''
     exact: bool = False                 #: every state within rounding (rel <= 1e-9)
+    nonfinite_from_step: int | None = None  #: the recorded plant diverged here (compared up to it)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -138,6 +139,13 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
         gaps = int(np.sum(np.diff(k) - 1))
         raise BagError(f'{path}: plant_state misses {gaps} steps between {k[0]} and {k[-1]}')
     rec = np.stack([run[f'ps_{f}'][idx] for f in STATE_FIELDS], axis=1)  # (n, 4) in model order
+    nonfinite = np.nonzero(~np.isfinite(rec).all(axis=1))[0]
+    nonfinite_from = None
+    if nonfinite.size:  # the recorded plant diverged: compare up to its last finite state
+        nonfinite_from = int(k[nonfinite[0]])
+        if nonfinite[0] < 2:
+            raise BagError(f'{path}: the recorded plant state is not finite from step {nonfinite_from}')
+        rec, k = rec[:nonfinite[0]], k[:nonfinite[0]]
     k0, n = int(k[0]), int(k.size - 1)
     if command_source == 'valve_command':
         cmd = {int(s): float(c) for s, c in zip(run['vc_step'], run['vc_current'], strict=True)}
@@ -153,14 +161,14 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
     else:  # what the plant applied over tick k: the current it reports at k+1 (the held command when
         # the spool lag is off, 0 while the watchdog holds the valve), else its last accepted command
         col = 'ps_current' if params.spool_tau <= 0 else 'ps_current_commanded'
-        U = run[col][idx][1:].astype(float)
+        U = run[col][idx][1:n + 1].astype(float)
         missing = 0
     streams = draw_streams(params, n, params.seed, start=k0)
     sim = run_ticks(rec[0].copy(), U, k0 * params.dt, params.pack(), streams.d_rand)
     dev = np.abs(sim - rec)
     scale = np.maximum(np.max(np.abs(rec), axis=0), 1e-300)
     res = ResimResult(steps=n, first_step=k0, missing_commands=missing, params_source=source,
-                      command_source=command_source)
+                      command_source=command_source, nonfinite_from_step=nonfinite_from)
     for j, name in enumerate(STATE_FIELDS):
         i = int(np.argmax(dev[:, j]))
         res.max_abs[name] = float(dev[i, j])

@@ -133,6 +133,8 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
         dt = 1e-3
     t = (steps_k - steps_k[0]) * dt
     true_pos = ps['true_position'][sl].astype(float)
+    bad = np.nonzero(~np.isfinite(ps['true_position'].astype(float)))[0]  # anywhere in the episode
+    nonfinite_from = int(steps[bad[0]]) if bad.size else None
     e1 = true_pos - r
     if duration is not None:
         keep = t <= duration + 1e-9
@@ -144,7 +146,7 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
                   true_position=true_pos, r=r,
                   u=u, e1=e1, saturated=None if sat is None else np.nan_to_num(sat).astype(bool), dt=dt,
                   info={'filled_commands': n_u, 'filled_references': n_r, 'steps': int(steps_k.size),
-                        'interpolated_states': missing_states})
+                        'interpolated_states': missing_states, 'nonfinite_from_step': nonfinite_from})
 
 
 def score(tr: Traces) -> dict[str, float]:

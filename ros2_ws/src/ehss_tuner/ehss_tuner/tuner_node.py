@@ -386,6 +386,8 @@ class TunerNode(Node):
                 except Cancelled:
                     cancelled = True
                     break
+                for err in getattr(ev, 'errors', None) or []:  # HIL: failed episodes score +inf
+                    self.get_logger().warning(f'episode failed (scored +inf; tuning carries on): {err}')
                 opt.tell(vals)
                 report()
         finally:

@@ -125,7 +125,7 @@ GAIN_TABLE: dict[str, tuple[GainSpec, ...]] = {
     # sampled-data adaptive backstepping (docs/backstepping-1khz.md); defaults = config/backstepping_dt.yaml
     # (joint ABC optimum of tools/study_backstepping_dt.py, rounded to 4 digits)
     'backstepping_dt': (
-        GainSpec('c1', 76.63, 0.1, 2000.0, '1/s', 'position-error pole c1 (D3); keep c1 dt << 1',
+        GainSpec('c1', 78.19, 0.1, 2000.0, '1/s', 'position-error pole c1 (D3); keep c1 dt << 1',
                  tune=(5.0, 100.0)),
         GainSpec('c2', 400.0, 0.1, 2000.0, '1/s', 'velocity-error pole c2 (D5); keep c2 dt << 1',
                  tune=(10.0, 400.0)),
@@ -136,7 +136,7 @@ GAIN_TABLE: dict[str, tuple[GainSpec, ...]] = {
                  tune=(0.2, 1.8)),
         GainSpec('omega_d', 20.0, 0.0, 1000.0, 'rad/s',
                  'bandwidth of the disturbance observer for d (D4: l1 = 2 omega_d, l2 = omega_d^2)'),
-        GainSpec('gamma_theta', 0.9549, 0.0, 1e6, '1/s^2',
+        GainSpec('gamma_theta', 15.43, 0.0, 1e6, '1/s^2',
                  'adaptation gain of theta_hat (normalised regressor, D2/D8)', tune=(1e-3, 1e3)),
         GainSpec('sigma', 0.0, 0.0, 100.0, '1/s', 'sigma-modification leakage of theta_hat toward 0 (D8)'),
         GainSpec('theta_max', 50.0, 0.0, 1e4, 'm/s^2', 'projection bound |theta_hat_i| <= theta_max (D8)'),
