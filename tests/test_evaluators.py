@@ -28,6 +28,7 @@ def test_batch_equals_single_episode_simulate_bit_for_bit():
                     current_limit=tr.current_limit)
         assert out['rms_error'][i] == m['rms_error'] and out['tv_u_per_s'][i] == m['tv_u_per_s']
     assert len(set(out['objective'].tolist())) == 3  # the gains matter
+    assert np.array_equal(ev(X), out['objective'])  # the optimiser's objective-only path: same bits
     _, single = ev.episode(X[1])
     assert single['objective'] == out['objective'][1]
 

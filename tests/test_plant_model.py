@@ -145,11 +145,29 @@ def test_valve_law_defined_beyond_pd():
             x = np.array([x1, 0.3, 0.1, u])
             assert np.all(np.isfinite(m.derivative(0.0, x, u, p, 0.0)))
             assert np.all(np.isfinite(m.plant_tick(x, u, 0.0, p, 0.0)))
-    # flow into a chamber already above supply is zero: only leakage and piston motion remain
+    # a chamber above supply discharges back through the open valve (orifice flow reverses)
     x = np.array([1.2 * params.Pd, 0.0, 0.0, 0.0])
     d = m.derivative(0.0, x, 1e-3, p, 0.0)
-    expect = 4 * params.B / params.Vt * (-params.alpha * x[0] / (1 + params.gamma * 1e-3))
+    expect = 4 * params.B / params.Vt * (-params.k * 1e-3 * math.sqrt(0.2 * params.Pd)
+                                         - params.alpha * x[0] / (1 + params.gamma * 1e-3))
     assert d[0] == pytest.approx(expect, rel=1e-12)
+
+
+@pytest.mark.parametrize('pattern', ['hold_open', 'bang_bang_random'])
+def test_saturated_valve_keeps_state_bounded(pattern):
+    """20 s at the 10 mA limit (held open, or random bang-bang as a chattering controller would):
+    finite everywhere, load pressure bounded near Pd (reverse flow beyond supply; inertia of the piston
+    still gives short spikes above supply when the valve reverses). The earlier clamped law diverged to
+    1e91 Pa held open and reached 2.15 Pd with this bang-bang pattern."""
+    params = PlantParams(disturbance='constant', dist_amplitude=0.1)
+    n = 20000
+    if pattern == 'hold_open':
+        U = np.full(n, 0.01)
+    else:
+        U = 0.01 * np.sign(np.random.default_rng(3).standard_normal(n))
+    X = m.run_ticks(params.initial_state(), U, 0.0, params.pack(), np.zeros(n))
+    assert np.isfinite(X).all()
+    assert np.abs(X[:, 0]).max() < (1.05 if pattern == 'hold_open' else 1.5) * params.Pd
 
 
 def test_energy_conserved_without_losses():

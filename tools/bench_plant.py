@@ -51,7 +51,7 @@ def machine() -> dict:
     import numba
     return {'node': platform.node(), 'cpu': cpu, 'cpus': os.cpu_count(), 'python': platform.python_version(),
             'numpy': np.__version__, 'numba': numba.__version__, 'platform': platform.platform(),
-            'rmw': os.environ.get('RMW_IMPLEMENTATION', 'default'), 'loadavg_at_start': os.getloadavg()}
+            'rmw': os.environ.get('RMW_IMPLEMENTATION', 'default'), 'loadavg_at_end': os.getloadavg()}
 
 
 def _pct(a: np.ndarray) -> dict:
@@ -604,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     rt_d = 2.0 if args.quick else 3.0
     ls_d = 1.5 if args.quick else 2.0
     t0 = time.monotonic()
+    load_start = os.getloadavg()
     fifo_args = ['-p', 'rt_sched_fifo:=true', '-p', 'rt_busy_wait_us:=100', '-p', 'rt_timer_slack_ns:=1']
     raw: dict[str, list[dict]] = {k: [] for k in (
         'rt_bare', 'rt_timer', 'rt_plant', 'rt_bare_fifo', 'rt_plant_fifo', 'ls_raw_exec', 'ls_raw_waitset',
@@ -694,7 +695,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
-        'name': 'plant', 'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()), 'machine': machine(),
+        'name': 'plant', 'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+        'machine': machine() | {'loadavg_at_start': load_start},
         'repeats': reps, 'durations_s': {'realtime': rt_d, 'lockstep': ls_d}, 'figures': fig,
         'medians': m, 'episodes': ep, 'raw': raw, 'elapsed_s': elapsed,
     }, indent=1, default=float) + '\n')

@@ -293,7 +293,8 @@ def figures(window: list[tuple[float, dict]], samples: list[dict], rec: dict, pl
         'topics': {t: {k: v for k, v in s.items() if k != 'type'} for t, s in topics.items()},
         'step_gaps': sum(s.get('step_gaps', 0) for s in topics.values()),
         'received_not_recorded': sum(s.get('received', 0) - s.get('recorded', 0) for s in topics.values()),
-        'note': ('step gaps on plant_state/joint_states = plant messages the recorder lost; equal gaps on '
+        'note': ('step gaps on plant_state = plant messages the recorder lost (joint_states has no step '
+                 'field: its gaps are not detectable, 0 there means unknown); equal gaps on '
                  'valve_command, reference and controller_state (published together per answered state) = '
                  'plant states the controller never answered (its keep-last queue overflowed while it was '
                  'starved), which the plant counts as missing commands'),

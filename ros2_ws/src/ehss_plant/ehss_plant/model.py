@@ -26,7 +26,7 @@ API (stable; extend, never rename):
 
 Model (time t [s]; xi1 = x3, xi2 = x2, xi3 = x1, eq. 2.2)::
 
-    dx1/dt = 4 B(t)/Vt * (k i sqrt(max(Pd - sign(i) x1, 0)) - alpha x1 / (1 + gamma |i|) - S x2)   (2.1)
+    dx1/dt = 4 B(t)/Vt * (k i sgn(D) sqrt(|D|) - alpha x1 / (1 + gamma |i|) - S x2), D = Pd - sign(i) x1 (2.1)
     dx2/dt = (S x1 - b x2 - beta x3) / mt                                                       (2.1)
     dx3/dt = x2 + d(t)                                                                          (2.1)
     dx4/dt = (u_lim - x4) / spool_tau           (spool_tau > 0; else x4 = u_lim)
@@ -34,8 +34,9 @@ Model (time t [s]; xi1 = x3, xi2 = x2, xi3 = x1, eq. 2.2)::
     b      = b0(t) + F_max tanh((xi2 / v_ref)^2)  (0 <= delta_f <= F_max, eq. 3.2)                   (3.1)
 
 Drift: ``B(t) = B (1 + bulk_tempco dT(t))``, ``b0(t) = b0 (1 + damping_tempco dT(t))`` (each factor
-clamped to >= 0.05) with dT(t) from the temperature profile. The radicand is clamped at 0, so the valve
-law is defined (no NaN) for any x1, including |x1| >= Pd.
+clamped to >= 0.05) with dT(t) from the temperature profile. Beyond the supply pressure
+(D = Pd - sign(i) x1 < 0) the orifice flow reverses (signed root), so the valve law is defined (no NaN)
+for any x1, and the load pressure stays bounded near +-Pd even when the valve is held open.
 """
 from __future__ import annotations
 
@@ -335,9 +336,10 @@ def _deriv(t: float, x1: float, x2: float, x3: float, x4: float, u: float, p: np
         rad = p[P_PD] + x1
     else:
         rad = p[P_PD]
-    if rad < 0.0:
-        rad = 0.0
-    q = p[P_K] * i * math.sqrt(rad) - p[P_ALPHA] * x1 / (1.0 + p[P_GAMMA] * abs(i)) - p[P_S] * x2
+    # orifice flow reverses with the pressure drop: for |x1| > Pd the chamber above supply discharges
+    # back through the valve (signed root), which keeps x1 bounded near +-Pd instead of diverging
+    root = math.sqrt(rad) if rad >= 0.0 else -math.sqrt(-rad)
+    q = p[P_K] * i * root - p[P_ALPHA] * x1 / (1.0 + p[P_GAMMA] * abs(i)) - p[P_S] * x2
     dx1 = 4.0 * bulk_modulus(t, p) / p[P_VT] * q
     dx2 = (p[P_S] * x1 - _damping(t, x2, p) * x2 - _beta(t, x1, x2, x3, p) * x3) / p[P_MT]
     dx3 = x2 + disturbance(t, p, d_rand)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .objective import METRIC_NAMES, metrics
+from .objective import METRIC_NAMES, metrics, objective
 
 __all__ = ['EpisodeSpec', 'ModelEvaluator', 'score_batch', 'gain_matrix', 'validate_gains']
 
@@ -84,14 +84,18 @@ def gain_matrix(law: str, names: Sequence[str], X: np.ndarray, base: dict[str, f
     return G
 
 
-def score_batch(spec: EpisodeSpec, G: np.ndarray) -> dict[str, np.ndarray]:
-    """Simulate the episodes of gain rows ``G`` (m, G) and return objective + metrics arrays (m,)."""
+def score_batch(spec: EpisodeSpec, G: np.ndarray, objective_only: bool = False) -> dict[str, np.ndarray]:
+    """Simulate the episodes of gain rows ``G`` (m, G) and return objective + metrics arrays (m,)
+    (``objective_only``: just ``objective`` and ``diverged``, ~10x cheaper scoring for the optimiser)."""
     from ehss_controller.closed_loop import simulate_batch
     tr = simulate_batch(spec.law, np.ascontiguousarray(G, dtype=float), spec.resolved_plant(),
                         spec.reference or None, spec.duration, spec.control_rate_hz, int(spec.seed),
                         record_estimates=False)  # the objective needs no estimate traces
-    out = metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated, current_limit=tr.current_limit,
-                  gamma1=spec.gamma1, gamma2=spec.gamma2)
+    if objective_only:
+        out = {'objective': objective(tr.t, tr.e1, tr.u, spec.gamma1, spec.gamma2)}
+    else:
+        out = metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated, current_limit=tr.current_limit,
+                      gamma1=spec.gamma1, gamma2=spec.gamma2)
     out['diverged'] = tr.diverged.astype(float)
     return out
 
@@ -101,9 +105,10 @@ def _single_thread() -> None:
     numba.set_num_threads(1)
 
 
-def _score_chunk_single_thread(spec: EpisodeSpec, G: np.ndarray) -> dict[str, np.ndarray]:
+def _score_chunk_single_thread(spec: EpisodeSpec, G: np.ndarray, objective_only: bool = False
+                               ) -> dict[str, np.ndarray]:
     _single_thread()
-    return score_batch(spec, G)
+    return score_batch(spec, G, objective_only)
 
 
 def _merge(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -144,7 +149,7 @@ class ModelEvaluator:
         self.evaluations = 0
 
     # ----------------------------------------------------------------- evaluation
-    def evaluate(self, X: np.ndarray) -> dict[str, np.ndarray]:
+    def evaluate(self, X: np.ndarray, objective_only: bool = False) -> dict[str, np.ndarray]:
         """Objective and metrics for every row of X (natural units of ``names``)."""
         G = gain_matrix(self.spec.law, self.names, X, self.spec.base_gains)
         m = G.shape[0]
@@ -152,7 +157,9 @@ class ModelEvaluator:
             return {k: np.empty(0) for k in ('objective', *METRIC_NAMES, 'diverged')}
         if self._client is not None:
             chunks = self._split(G, max(1, len(self._client.nthreads())))
-            futs = self._client.map(_score_chunk_single_thread, [self.spec] * len(chunks), chunks, pure=False)
+            k = len(chunks)
+            futs = self._client.map(_score_chunk_single_thread, [self.spec] * k, chunks, [objective_only] * k,
+                                    pure=False)
             out = _merge(self._client.gather(futs))
         elif self.parallel == 'processes' and self.workers > 1 and m > 1:
             if self._pool is None:
@@ -161,15 +168,18 @@ class ModelEvaluator:
                 self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context('spawn'),
                                                  initializer=_single_thread)
             chunks = self._split(G, self.workers)
-            out = _merge(list(self._pool.map(_score_chunk_single_thread, [self.spec] * len(chunks), chunks)))
+            k = len(chunks)
+            out = _merge(list(self._pool.map(_score_chunk_single_thread, [self.spec] * k, chunks,
+                                             [objective_only] * k)))
         else:
-            out = score_batch(self.spec, G)
+            out = score_batch(self.spec, G, objective_only)
         self.evaluations += m
         self.last = out
         return out
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        return self.evaluate(X)['objective']
+        """Objectives only (what the optimiser needs); :meth:`evaluate` gives the metrics too."""
+        return self.evaluate(X, objective_only=True)['objective']
 
     @staticmethod
     def _split(G: np.ndarray, n: int) -> list[np.ndarray]:
