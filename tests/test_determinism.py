@@ -103,11 +103,13 @@ def _read(bag: Path) -> tuple[dict[str, list], dict[str, list]]:
 def _episode_part(msgs: list[dict]) -> list[dict]:
     """The messages from the last plant time 0 on: the episode after the tuner's last reset (the HIL
     evaluator may first run a one-step priming exchange, which the recorder also sees)."""
-    def t0(m: dict) -> bool:
-        st = m['clock'] if 'clock' in m else m['header']['stamp']
-        return st['sec'] == 0 and st['nanosec'] == 0
-    starts = [i for i, m in enumerate(msgs) if t0(m)]
+    starts = [i for i, m in enumerate(msgs) if _stamp(m) == (0, 0)]
     return msgs[starts[-1]:] if starts else []
+
+
+def _stamp(m: dict) -> tuple[int, int]:
+    st = m['clock'] if 'clock' in m else m['header']['stamp']
+    return st['sec'], st['nanosec']
 
 
 def _same_outside_padding(a: bytes, b: bytes) -> bool:
@@ -144,7 +146,7 @@ def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp
         assert gaps[ps] == 0 and gaps[vc] == 0, gaps
     assert set(ra) == set(LAB) == set(rb)
     ra, rb, rc = ({t: _episode_part(v) for t, v in r.items()} for r in (ra, rb, rc))
-    for topic in LAB:
+    for topic in LAB:  # every publisher has qos_depth 2000: complete, equal message for message
         assert len(ra[topic]) >= N_STEPS and ra[topic] == rb[topic], topic
     assert [m['step'] for m in ra[ps]] == list(range(N_STEPS + 1))
     assert ra[ps] == ta[ps]  # the very states the tuner saw

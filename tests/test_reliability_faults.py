@@ -73,7 +73,7 @@ def test_controller_killed_valve_closes_is_reported_and_resumes(ros_context, tmp
         assert any(d['_level'] == WARN and 'bad commands' in d['_message'] for d in diags)
         assert all(math.isfinite(m.current) and abs(m.current) <= 1.0 for _t, m in states)
         assert all(math.isfinite(m.true_position) and math.isfinite(m.true_load_pressure) for _t, m in states)
-        assert driving()
+        assert spin_until(ex, driving, 10)  # still driven by the controller (a starved one may trip briefly)
         # controller killed: the watchdog closes the valve (u = 0) and says so
         trips0 = int(diags[-1]['watchdog_trips'])
         ctl.kill()

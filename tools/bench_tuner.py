@@ -163,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # baseline: solve_ivp on the first ivp-seconds of the best candidate's episode
     G = gain_matrix('backstepping', NAMES, res.x[None, :])[0]
+    ivp_episode(G, 0.02, plant)  # warm-up: jit-compile / load derivative and control_step for Python calls
     ivp_obj, ivp_wall, nfev = ivp_episode(G, args.ivp_seconds, plant)
     short = ModelEvaluator(NAMES, EpisodeSpec(law='backstepping', plant=plant, duration=args.ivp_seconds,
                                               seed=0))

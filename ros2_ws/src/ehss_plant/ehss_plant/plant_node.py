@@ -4,8 +4,10 @@ Thin wrapper around ``ehss_plant.model``: every tick calls ``model.plant_tick`` 
 batch evaluator runs). Two modes (parameter ``mode``, start-up only):
 
 - ``realtime``: absolute-deadline loop at 1/dt on the monotonic clock (sleep, optional final busy-wait,
-  optional SCHED_FIFO / timer slack / CPU pinning); zero-order hold of the latest good command; command
-  watchdog; period-error, late/missing-command and CPU statistics on ``/diagnostics``.
+  optional SCHED_FIFO / timer slack / CPU pinning); tick k -> k+1 is integrated at deadline k+1 holding
+  the latest good command, which is the answer to state k when it arrived within the tick (computation
+  delay neglected, as in the sampled-data model; a later answer is counted late); command watchdog;
+  period-error, late/missing-command and CPU statistics on ``/diagnostics``.
 - ``lockstep``: publishes ``/clock``, ``plant_state`` and ``joint_states`` of step k, integrates step k
   only after the ``valve_command`` with ``step == k`` arrives; timeouts are counted and reported.
 
@@ -129,7 +131,7 @@ class PlantNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel)
         self.pub_state = self.create_publisher(PlantState, 'plant_state', qos)
         self.pub_joint = self.create_publisher(JointState, 'joint_states', qos)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self.mode == 'lockstep' else None
+        self.pub_clock = self.create_publisher(Clock, '/clock', qos) if self.mode == 'lockstep' else None
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.sub_cmd = self.create_subscription(ValveCommand, 'valve_command', self._on_command_msg, qos)
         self.create_service(ResetPlant, 'ehss_plant/reset', self._srv_reset)
@@ -224,6 +226,7 @@ class PlantNode(Node):
         self.u_applied = 0.0
         self._last_good_ns = None    # monotonic time of the last good command (realtime watchdog)
         self._answered = -1          # highest step answered so far
+        self._rt_published = False   # realtime: state k already published (then the next tick integrates)
         self._watchdog_closed = self.mode == 'realtime' and self._cfg['watchdog_timeout'] > 0.0
 
     def _fill_state(self) -> PlantState:
@@ -287,8 +290,9 @@ class PlantNode(Node):
             else:
                 self.c['stale_commands'] += 1
             return
-        # realtime
-        if msg.step < self.k - 1:
+        # realtime: commands are taken at the deadline after state k was published; the answer to k is
+        # on time, answers to earlier steps are late
+        if msg.step < self.k:
             self.c['late_commands'] += 1
         if msg.step > self._answered:
             self._answered = int(msg.step)
@@ -533,6 +537,7 @@ class PlantNode(Node):
         next_diag = deadline + diag_ns
         next_srv = deadline
         stats_from = deadline + int(self._cfg['stats_warmup'] * 1e9)
+        self._rt_published = False
         while context.ok():
             now = mono()
             wait = deadline - now
@@ -545,9 +550,10 @@ class PlantNode(Node):
                 self.stats.add((wake - deadline) * 1e-9)
             if wake - deadline > period:
                 self.c['overruns'] += 1
-            # commands that arrived since the last tick
+            # commands that arrived since state k was published (the answer to k, if in time)
             self._take_commands()
-            if self.k > 0 and self._answered < self.k - 1:
+            published = self._rt_published  # False after start or reset: state k not yet published
+            if published and self._answered < self.k:
                 self.c['missing_commands'] += 1
             # watchdog (timeout may be changed at run time)
             wd = self._cfg['watchdog_timeout']
@@ -560,8 +566,12 @@ class PlantNode(Node):
             elif self._watchdog_closed:
                 self._watchdog_closed = False  # watchdog switched off: hold the last good command again
             u = 0.0 if self._watchdog_closed else self.u_good
+            # tick k -> k+1 is integrated at its end, with the answer to state k when it arrived within
+            # the tick (computation delay neglected, as in the sampled-data model); then publish k+1
+            if published:
+                self._integrate(u)
             self._publish_state()
-            self._integrate(u)
+            self._rt_published = True
             if wake >= next_srv:
                 next_srv = wake + _SERVICE_POLL_NS
                 if self._services_ready():
