@@ -200,7 +200,14 @@ def test_hil_episode_timeout_is_reported_and_the_tuner_carries_on(hil_rig, ros_c
         _set_tuner(executor, setp, episode_timeout=4.0, step_timeout=0.003)
     print(f'\nHIL episode timeout: answered after {wall:.1f} s: {r.result.error_message}')
     assert r.result.result == 4 and 'timed out' in r.result.error_message and math.isnan(r.objective)
-    # the next episode runs normally (the timed-out one is stopped by its pause/reset)
+    # the timed-out episode left the plant paused: it does not go on stepping until the next episode
+    from ehss_msgs.srv import GetPlantState
+    get = node.create_client(GetPlantState, f'{NS}/ehss_plant/get_state')
+    s1 = call_service(executor, get, GetPlantState.Request(), timeout=20).state.step
+    spin_until(executor, lambda: False, 0.5)
+    s2 = call_service(executor, get, GetPlantState.Request(), timeout=20).state.step
+    assert s1 == s2 and 0 < s1 < 100_000, (s1, s2)
+    # the next episode runs normally
     ok = call_service(executor, run, RunEpisode.Request(controller='pid', duration=0.2, evaluator='hil'),
                       timeout=120)
     assert ok.result.result == 1, ok.result.error_message

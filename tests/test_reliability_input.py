@@ -99,7 +99,7 @@ def test_parameters_wrong_type_unknown_and_out_of_range_on_every_node(rig, ros_c
 
 def test_bad_startup_parameters_refuse_to_start_with_a_reason(tmp_path: Path) -> None:
     """Wrong-typed / invalid start-up parameters: the node exits non-zero naming the parameter (7 cases,
-    started together). The controller exits 2 with one line; the others print rclpy's exception."""
+    started together). Every node exits 2 with a one-line reason, no traceback."""
     cases = [('ehss_plant', 'plant', 'B:=abc', "parameter 'B'"),
              ('ehss_controller', 'controller', 'backstepping.lambda:=abc', "parameter 'backstepping.lambda'"),
              ('ehss_controller', 'controller', 'controller:=lqr', "unknown controller 'lqr'"),
@@ -114,9 +114,7 @@ def test_bad_startup_parameters_refuse_to_start_with_a_reason(tmp_path: Path) ->
         rc = proc.wait(80)
         proc.stop()
         out = proc.output()
-        assert rc not in (None, 0) and why in out, (pkg, arg, rc, out[-1500:])
-        if pkg == 'ehss_controller':
-            assert rc == 2 and 'Traceback' not in out
+        assert rc == 2 and why in out and 'Traceback' not in out, (pkg, arg, rc, out[-1500:])
 
 
 # --------------------------------------------------------------------- lockstep plant: stale commands
@@ -372,7 +370,7 @@ EXPECTED = {
     'truncated': ('partial', True, True, 0),
     'magic_only': (0, True, False, 2),
     'empty_file': (0, True, False, 2),
-    'garbage': (0, True, False, 2),
+    'garbage': (None, None, False, 2),  # not MCAP (bad magic): said so, not read as an empty bag
     'no_mcap': (None, None, False, 2),
     'bad_metadata': (None, None, False, 2),
     'wrong_profile': (None, None, False, 2),
@@ -390,7 +388,7 @@ def test_bad_bags_library(bags: dict[str, Path]) -> None:
     for case, (n, truncated, usable, _) in EXPECTED.items():
         path = bags[case]
         if n is None:
-            with pytest.raises(BagError):
+            with pytest.raises(BagError, match='not an MCAP file' if case == 'garbage' else None):
                 list(BagReader(path).messages())
         else:
             r = BagReader(path)

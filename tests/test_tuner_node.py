@@ -95,7 +95,15 @@ def test_run_episode_model_equals_hil_and_records_a_bag(rig, ros_context, tmp_pa
     counts: dict[str, int] = {}
     for msg in BagReader(bag).messages():
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
-    assert counts == {f'{NS}/plant_state': 501, f'{NS}/valve_command': 501}
+    lab = ('plant_state', 'valve_command', 'reference', 'controller_state')
+    assert counts == {f'{NS}/{t}': 501 for t in lab}
+    # the bag is a complete record of the episode: its score is the HIL objective, and it re-simulates
+    # exactly from the plant parameters (and the episode's seed) stored in its metadata
+    from ehss_record.resim import resimulate
+    from ehss_record.traces import load_traces, score
+    assert score(load_traces(bag))['objective'] == pytest.approx(h.objective, rel=1e-12)
+    rs = resimulate(bag)
+    assert rs.params_source == 'bag metadata' and rs.steps == 500 and rs.exact, rs
 
 
 def test_bad_requests_are_refused_and_change_nothing(rig, ros_context, tmp_path):

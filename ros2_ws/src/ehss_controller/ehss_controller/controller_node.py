@@ -64,8 +64,9 @@ class ControllerNode(Node):
             description='QoS reliability of plant_state / valve_command / reference / controller_state:'
                         ' reliable | best_effort',
             read_only=True))
-        self.declare_parameter('qos_depth', 10, ParameterDescriptor(
-            description='QoS history depth', read_only=True,
+        self.declare_parameter('qos_depth', 1000, ParameterDescriptor(
+            description='QoS history depth of valve_command / reference / controller_state and the '
+                        'plant_state subscription (1000 = 1 s at 1 kHz)', read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)]))
         self._gains: dict[str, np.ndarray] = {}
         for law, specs in laws.GAIN_TABLE.items():

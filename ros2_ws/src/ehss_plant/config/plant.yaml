@@ -64,6 +64,6 @@
     rt_cpu: -1  # pin the process to this CPU (-1 = no pinning)
     max_catch_up: 100  # realtime: ticks run back-to-back after a stall before the grid is resynced
     qos_reliability: 'reliable'  # QoS of plant_state/valve_command/joint_states
-    qos_depth: 10  # QoS history depth
+    qos_depth: 1000  # QoS history depth (1 s at 1 kHz)
     stats_warmup: 0.0  # realtime: leave the first seconds of the loop out of the period-error percentiles (overruns are still counted)
     summary_path: ''  # write the shutdown summary as JSON to this file (empty = do not)

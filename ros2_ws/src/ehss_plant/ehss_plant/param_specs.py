@@ -103,7 +103,8 @@ NODE_SPECS: tuple[Spec, ...] = (
          0, 100000),
     Spec('qos_reliability', 'reliable', 'QoS of plant_state/valve_command/joint_states',
          choices=('reliable', 'best_effort'), read_only=True),
-    Spec('qos_depth', 10, 'QoS history depth', 1, 10000, read_only=True),
+    Spec('qos_depth', 1000, 'QoS history depth of the lab topics (1000 = 1 s at 1 kHz: a reliable writer '
+         'keeps every sample a starved subscriber has not acknowledged yet)', 1, 10000, read_only=True),
     Spec('stats_warmup', 0.0, 'realtime: leave the first seconds of the loop out of the period-error '
          'percentiles (overruns are still counted)', 0.0, 3600.0),
     Spec('summary_path', '', 'write the shutdown summary as JSON to this file (empty = do not)'),

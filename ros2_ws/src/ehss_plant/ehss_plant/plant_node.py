@@ -31,7 +31,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterValueException
+from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -717,7 +717,7 @@ def main(argv: list[str] | None = None) -> int:
         node.run(executor)
     except KeyboardInterrupt:
         pass
-    except (ValueError, InvalidParameterValueException) as e:
+    except (ValueError, ParameterException) as e:  # bad start-up parameters (range, type): say why
         print(f'ehss_plant: {e}', file=sys.stderr, flush=True)
         return 2
     finally:

@@ -671,6 +671,9 @@ def mcap_files(path: str | os.PathLike) -> list[Path]:
     return files
 
 
+MCAP_MAGIC = b'\x89MCAP0\r\n'  #: the first 8 bytes of every MCAP file
+
+
 class BagReader:
     """Reads a bag (folder or .mcap file) record by record, without rclpy.
 
@@ -689,6 +692,10 @@ class BagReader:
     def _records(self) -> Iterator[Any]:
         for f in self.files:
             with open(f, 'rb') as fh:
+                head = fh.read(len(MCAP_MAGIC))
+                if head != MCAP_MAGIC[:len(head)]:
+                    raise BagError(f'{f} is not an MCAP file (starts with {head!r}, expected {MCAP_MAGIC!r})')
+                fh.seek(0)
                 reader = StreamReader(fh, skip_magic=False, emit_chunks=False)
                 try:
                     yield from reader.records

@@ -316,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     import signal
 
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
@@ -332,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
                               chunk_size=p['chunk_size'], overwrite=p['overwrite'],
                               queue_depth=p['queue_depth'], plant_node=p['plant_node'] or None,
                               use_node_clock=node.get_parameter('use_sim_time').value)
-        except (ValueError, BagError) as exc:
+        except (ValueError, BagError, ParameterException) as exc:
             node.get_logger().error(str(exc))
             print(json.dumps({'recorder': {'error': str(exc)}}), flush=True)
             return 2

@@ -237,16 +237,17 @@ class ABC:
     # ------------------------------------------------------------------ coordinates
     def to_natural(self, z: np.ndarray) -> np.ndarray:
         """Map search coordinates to natural units (10**z on log dimensions)."""
-        if not self._any_log:
-            return np.array(z, dtype=float, copy=True)
-        return np.where(self.log_scale, 10.0 ** z, z)
+        z = np.array(z, dtype=float, copy=True)
+        if self._any_log:  # only the log dimensions: 10**z of a linear one may overflow
+            z[..., self.log_scale] = 10.0 ** z[..., self.log_scale]
+        return z
 
     def to_search(self, x: np.ndarray) -> np.ndarray:
         """Map natural units to search coordinates (log10 on log dimensions)."""
-        x = np.asarray(x, dtype=float)
-        if not self._any_log:
-            return x.copy()
-        return np.where(self.log_scale, np.log10(np.where(self.log_scale, x, 1.0)), x)
+        x = np.array(x, dtype=float, copy=True)
+        if self._any_log:
+            x[..., self.log_scale] = np.log10(x[..., self.log_scale])
+        return x
 
     # ------------------------------------------------------------------ state
     @property

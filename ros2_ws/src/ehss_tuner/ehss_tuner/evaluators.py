@@ -285,7 +285,7 @@ class HilEvaluator:
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_srvs.srv import Trigger
 
-        from ehss_msgs.msg import PlantState, ValveCommand
+        from ehss_msgs.msg import ControllerState, PlantState, Reference, ValveCommand
         from ehss_msgs.srv import ResetPlant
 
         self.names = list(names)
@@ -312,6 +312,10 @@ class HilEvaluator:
         self._collect = False
         self.sub_state = n.create_subscription(PlantState, f'{ns}/plant_state', self._on_state, qos)
         self.sub_cmd = n.create_subscription(ValveCommand, f'{ns}/valve_command', self._on_cmd, qos)
+        # reference and controller_state are only recorded (with record_path), never scored
+        self.sub_ref = n.create_subscription(Reference, f'{ns}/reference', self._recorded('reference'), qos)
+        self.sub_cst = n.create_subscription(ControllerState, f'{ns}/controller_state',
+                                             self._recorded('controller_state'), qos)
         self._ResetPlant = ResetPlant
         self._Trigger = Trigger
         self._SetParameters = SetParameters
@@ -332,6 +336,13 @@ class HilEvaluator:
             self._cmds[int(msg.step)] = msg
             if self.recorder is not None:
                 self.recorder[0].write(self.recorder[1]['valve_command'], msg, int(msg.step * self._dt * 1e9))
+
+    def _recorded(self, name: str):
+        def cb(msg) -> None:
+            if self._collect and self.recorder is not None:
+                self.recorder[0].write(self.recorder[1][name], msg, int(msg.step * self._dt * 1e9))
+                self._recorded_last[name] = max(self._recorded_last.get(name, -1), int(msg.step))
+        return cb
 
     def _spin_until(self, pred, timeout: float) -> bool:
         import time
@@ -427,21 +438,27 @@ class HilEvaluator:
         self._set(self.cli_plant_set, {'paused': True}, 'pause plant')
         self._reset_both(seed)
         writer = None
+        self._recorded_last: dict[str, int] = {}
         if record_path:
-            writer = self._open_bag(record_path)
+            writer = self._open_bag(record_path, pp, seed)
         self._collect = True
         try:
             self._set(self.cli_plant_set, {'max_steps': n, 'paused': False}, 'start plant')
             budget = self.timeout + n * self.step_timeout
             ok = self._spin_until(lambda: n in self._states and n in self._cmds, budget)
-            # drain what is queued
-            self._spin_until(lambda: False, 0.05) if not ok else None
+            if ok and writer is not None:  # the controller publishes reference/controller_state after
+                self._spin_until(lambda: min(self._recorded_last.values(), default=-1) >= n  # its answer
+                                 and len(self._recorded_last) == 2, 1.0)
         finally:
             self._collect = False
             if writer is not None:
                 writer.close()
                 self.recorder = None
         if not ok:
+            try:  # best effort: a timed-out plant must not go on stepping until the next episode
+                self._set(self.cli_plant_set, {'paused': True}, 'pause plant')
+            except EpisodeError:
+                pass
             raise EpisodeError(f'episode timed out after {budget:.1f} s: {len(self._states)} of {n + 1} '
                                f'states, {len(self._cmds)} commands')
         steps = np.arange(n + 1)
@@ -472,11 +489,22 @@ class HilEvaluator:
         self._states.clear()
         self._cmds.clear()
 
-    def _open_bag(self, path: str):
+    def _open_bag(self, path: str, plant_params: dict, seed: int):
+        """A bag of the episode: the four lab topics (log time = plant time) and, in custom_data, the
+        plant's parameters with the episode's effective seed (so ``tools/ehss resim`` re-runs it)."""
+        import json
+
+        from ehss_plant.param_specs import PLANT_NAMES
         from ehss_record.bag import BagWriter
-        topics = {'plant_state': f'{self._ns}/plant_state', 'valve_command': f'{self._ns}/valve_command'}
-        w = BagWriter(path, {topics['plant_state']: ('ehss_msgs/msg/PlantState', None),
-                             topics['valve_command']: ('ehss_msgs/msg/ValveCommand', None)})
+        from ehss_record.recorder_node import PLANT_PARAMS_KEY
+        types = {'plant_state': 'PlantState', 'valve_command': 'ValveCommand', 'reference': 'Reference',
+                 'controller_state': 'ControllerState'}
+        topics = {k: f'{self._ns}/{k}' for k in types}
+        snap = {k: (list(v) if isinstance(v, list | tuple) or hasattr(v, 'tolist') else v)
+                for k, v in plant_params.items() if k in PLANT_NAMES or k == 'mode'}
+        snap['seed'] = int(plant_params['seed']) + int(seed)  # the plant draws from seed + seed_offset
+        w = BagWriter(path, {topics[k]: (f'ehss_msgs/msg/{t}', None) for k, t in types.items()},
+                      custom_data={PLANT_PARAMS_KEY: json.dumps(snap, sort_keys=True)})
         self.recorder = (w, topics)
         return w
 
