@@ -66,10 +66,16 @@ def test_metrics_on_a_hand_made_trace():
     assert m['steady_state_max_error'] == pytest.approx(0.0005)
     assert m['max_abs_u'] == pytest.approx(0.01)
     assert m['saturation_fraction'] == pytest.approx(2000 / 4001)
+    assert m['steady_state_max_abs_u'] == pytest.approx(0.004)   # the window starts after the jump
+    assert m['steady_state_saturation_fraction'] == 0.0
     assert m['tv_u_per_s'] == pytest.approx((0.006 + 2 * 0.008) / 4.0)
     assert m['tv_u_per_s_ss'] == pytest.approx(2 * 0.008 / 1.0, rel=1e-3)
-    # band = max(2 % of 0 range, 1 mm) = 1 mm: |e| = 0.3 (1 - t) <= 1 mm from t = 0.997 s on
-    assert m['settling_time'] == pytest.approx(0.997, abs=1e-9)
+    # output starts at r + e = 0.5, so the excursion is 0.3 m and the band 2 % of it = 6 mm:
+    # |e| = 0.3 (1 - t) <= 6 mm from t = 0.980 s on
+    assert m['settling_time'] == pytest.approx(0.980, abs=1.01e-3)
+    # an explicit band: 1 mm from t = 0.997 s on
+    m1 = metrics(t, e, u, r=np.full(t.size, 0.2), settle_band=1e-3)
+    assert m1['settling_time'] == pytest.approx(0.997, abs=1e-9)
     rms = np.sqrt(np.mean(e ** 2))
     assert m['rms_error'] == pytest.approx(rms)
     assert m['objective'] == pytest.approx(m['objective_error'] + m['objective_effort'])
@@ -88,5 +94,9 @@ def test_saturation_from_explicit_mask_and_shape_check():
     sat[:250] = True
     m = metrics(t, np.zeros(t.size), np.zeros(t.size), saturated=sat)
     assert m['saturation_fraction'] == pytest.approx(250 / 1001)
+    assert m['steady_state_saturation_fraction'] == 0.0
+    sat[-100:] = True  # 100 of the 251 steady-state ticks (t >= 0.75 s)
+    m = metrics(t, np.zeros(t.size), np.zeros(t.size), saturated=sat)
+    assert m['steady_state_saturation_fraction'] == pytest.approx(100 / 251)
     with pytest.raises(ValueError, match='must match'):
         metrics(t, np.zeros(t.size), np.zeros(t.size - 1))

@@ -61,10 +61,10 @@ def _ros_arg(name: str, value) -> list[str]:
 class Harness:
     """Test-side node: answers plant_state with valve_command, records everything, calls services."""
 
-    def __init__(self, context, name: str) -> None:
+    def __init__(self, context, name: str, namespace: str = '/ehss') -> None:
         self.context = context
         self.executor = SingleThreadedExecutor(context=context)
-        self.node = Node(name, namespace='/ehss', context=context)
+        self.node = Node(name, namespace=namespace, context=context)
         self.executor.add_node(self.node)
         qos = QoSProfile(depth=10)
         self.pub = self.node.create_publisher(ValveCommand, 'valve_command', qos)
@@ -259,6 +259,23 @@ def test_lockstep_timeout_reported_and_republished(lockstep):
     assert h.spin_until(lambda: any(s.step == 5 for s in h.states), 10.0)
     h.law = None
     assert all(r.successful for r in h.set_params(paused=True))
+
+
+def test_lockstep_without_autostart_starts_only_when_unpaused(context):
+    args = ['--ros-args', '-r', '__ns:=/noauto', *_ros_arg('mode', 'lockstep'), *_ros_arg('autostart', False)]
+    proc = start_executable('ehss_plant', 'plant', args, lifetime=60.0)
+    h = Harness(context, 'test_no_autostart', namespace='/noauto')
+    try:
+        h.law = lambda s: 0.001
+        h.wait_connected()
+        h.spin_until(lambda: False, 1.0)
+        assert h.states == [] and h.call('get_state').state.step == 0  # matched, but not started
+        assert all(r.successful for r in h.set_params(max_steps=20, paused=False))
+        assert h.spin_until(lambda: any(s.step == 20 for s in h.states), 15.0)
+        assert [s.step for s in h.states][:21] == list(range(21))
+    finally:
+        h.close()
+        proc.stop()
 
 
 def test_services_step_set_get_and_wrong_state(lockstep):

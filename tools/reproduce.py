@@ -245,17 +245,27 @@ class Rig:
             fh.close()
 
 
-def hil_runs(st: Settings, tuned: dict, out: Path) -> dict:
-    """Stage 3: every final run as a lockstep HIL episode, recorded and plotted per reference."""
+def plot_reference(out: Path, key: str, runs: dict) -> None:
+    """The figure of one reference from its runs' bags; each run gets the bag's score (``bag_score``)."""
     sys.path.insert(0, str(ROOT / 'tools'))
     from ehss_cli.plot import make_report
 
+    labels = [label for label in runs if label != 'figure']
+    bags = [Path(runs[label]['bag']) for label in labels]
+    bags = [b if b.is_absolute() else ROOT / b for b in bags]
+    png, rows = make_report(bags, labels, out / f'fig_{key}.png', REFERENCE_TITLES[key])
+    for row, label in zip(rows, labels, strict=True):
+        runs[label]['bag_score'] = row['score']
+    runs['figure'] = png.name
+
+
+def hil_runs(st: Settings, tuned: dict, out: Path) -> dict:
+    """Stage 3: every final run as a lockstep HIL episode, recorded and plotted per reference."""
     results: dict[str, dict] = {}
     rig = Rig(out)
     try:
         for key in REFERENCES:
             results[key] = {}
-            bags, labels = [], []
             for label, law, gains in controllers_for(key, tuned):
                 bag = out / 'bags' / f'{key}_{label.replace("+", "_")}'
                 if bag.exists():
@@ -265,12 +275,7 @@ def hil_runs(st: Settings, tuned: dict, out: Path) -> dict:
                 m = rig.episode(key, law, gains, st.duration, bag)
                 results[key][label] = {'law': law, 'gains': gains, 'hil': m, 'bag': str(bag.relative_to(ROOT))
                                        if bag.is_relative_to(ROOT) else str(bag)}
-                bags.append(bag)
-                labels.append(label)
-            png, rows = make_report(bags, labels, out / f'fig_{key}.png', REFERENCE_TITLES[key])
-            for row, label in zip(rows, labels, strict=True):
-                results[key][label]['bag_score'] = row['score']
-            results[key]['figure'] = png.name
+            plot_reference(out, key, results[key])
     finally:
         rig.close()
     return results
@@ -301,6 +306,9 @@ def machine() -> dict:
     try:
         commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True,
                                 text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--', 'ros2_ws', 'tools'], cwd=ROOT,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        commit += ' + uncommitted changes' if dirty else ''
     except (OSError, subprocess.SubprocessError):
         commit = ''
     return {'cpu': cpu, 'cpus': os.cpu_count(), 'python': platform.python_version(),
@@ -312,52 +320,144 @@ def fmt(v: float, spec: str = '.4g') -> str:
     return 'n/a' if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
 
+#: TV of u in steady state counts as "no higher than" another's within this margin (round-off level)
+TV_REL, TV_ABS = 1.05, 1e-6  # [-], [A/s]
+
+
+def _metric(hil: dict, key: str, label: str, name: str) -> float | None:
+    r = hil.get(key, {}).get(label)
+    if r is None:
+        return None
+    v = r.get('bag_score', r['hil']).get(name, r['hil'].get(name))
+    return None if v is None else float(v)
+
+
+def _known(*vals) -> bool:
+    return all(v is not None and math.isfinite(v) for v in vals)
+
+
+def _verdict(rows: list[dict]) -> str:
+    decided = [r['holds'] for r in rows if r['holds'] is not None]
+    if not decided:
+        return 'cannot decide (not measurable in these runs)'
+    n, m = sum(decided), len(decided)
+    return 'agrees' if n == m else 'does NOT agree' if n == 0 else f'agrees on {n} of {m} references only'
+
+
 def claims(hil: dict) -> list[dict]:
-    """What the lab measures for each claim of the paper's section 5."""
+    """What the lab measures for each claim of the paper's section 5: per reference the measured values
+    (``cols``), whether the claim holds there (None = not measurable), a verdict and a data-driven note."""
+    keys = [k for k in REFERENCES if k in hil]
     out = []
 
-    def m(key, label, name):
-        r = hil.get(key, {}).get(label)
-        return None if r is None else r['hil'].get(name)
+    def claim(text, measure, cols, rows, note):
+        out.append({'claim': text, 'measure': measure, 'cols': cols, 'rows': rows, 'verdict': _verdict(rows),
+                    'note': note})
 
-    keys = list(REFERENCES)
-    smooth = {k: (m(k, 'BSC+ABC', 'tv_u_per_s_ss'), m(k, 'SMC', 'tv_u_per_s_ss')) for k in keys}
-    out.append({
-        'claim': 'BSC gives a smooth control signal, SMC chatters (figs. 6, 8)',
-        'measure': 'total variation of u per second in steady state [A/s], BSC+ABC vs SMC',
-        'values': smooth,
-        'holds': all(a is not None and b is not None and a <= b for a, b in smooth.values()),
-    })
-    sat = {k: (m(k, 'BSC', 'saturation_fraction'), m(k, 'BSC+ABC', 'saturation_fraction')) for k in keys}
-    out.append({
-        'claim': 'the backstepping control signal stays bounded and smooth at the 1 kHz card rate',
-        'measure': 'fraction of samples at the 10 mA current limit, BSC untuned vs BSC+ABC',
-        'values': sat,
-        'holds': all(a is not None and b is not None and max(a, b) < 0.05 for a, b in sat.values()),
-    })
-    sine_ok = {k: m(k, 'SMC', 'max_error') for k in ('sine', 'multisine')}
-    out.append({
-        'claim': 'SMC is unstable on sinusoidal references (figs. 9, 10 omit it)',
-        'measure': 'max |e1| of SMC on the sinusoids [m] (unstable would be unbounded / >> amplitude)',
-        'values': sine_ok,
-        'holds': all(v is None or not math.isfinite(v) or v > 0.05 for v in sine_ok.values()),
-    })
-    abc = {k: (m(k, 'BSC', 'objective'), m(k, 'BSC+ABC', 'objective')) for k in keys}
-    out.append({
-        'claim': 'ABC tuning improves the backstepping controller',
-        'measure': 'objective (5.1), BSC untuned vs BSC+ABC',
-        'values': abc,
-        'holds': all(a is not None and b is not None and b <= a for a, b in abc.values()),
-    })
-    settle = {k: (m(k, 'BSC+ABC', 'settling_time'), m(k, 'SMC', 'settling_time'))
-              for k in ('step_0.2', 'step_0.3')}
-    out.append({
-        'claim': 'BSC converges more slowly than SMC',
-        'measure': 'settling time [s], BSC+ABC vs SMC (steps)',
-        'values': settle,
-        'holds': all(a is not None and b is not None and a >= b for a, b in settle.values()),
-    })
+    labels = ('BSC', 'BSC+ABC', 'SMC', 'BSC-1kHz+ABC')
+    rows = []
+    for k in keys:
+        tv = {lab: _metric(hil, k, lab, 'tv_u_per_s_ss') for lab in labels}
+        a, b = tv['BSC+ABC'], tv['SMC']
+        rows.append({'ref': k, 'values': [tv[lab] for lab in labels],
+                     'holds': (a <= TV_REL * b + TV_ABS and b > TV_ABS) if _known(a, b) else None})
+    sat = {k: _metric(hil, k, 'BSC+ABC', 'steady_state_saturation_fraction') for k in keys}
+    bang = [k for k, v in sat.items() if v is not None and v > 0.5]
+    calm = [r['ref'] for r in rows if _known(r['values'][2], r['values'][3])
+            and r['values'][2] <= TV_REL * r['values'][3] + TV_ABS]
+    note = (f"SMC (with its boundary layer) does not chatter on {', '.join(calm)}: its steady-state TV(u) is "
+            'no higher than that of the smooth 1 kHz backstepping variant. ' if calm else '')
+    if bang:
+        note += (f'BSC+ABC sits at the current limit for most of the steady state on {", ".join(bang)} '
+                 '(ABC picks lambda in the paper\'s box 9..16, where the sampled law is bang-bang at 1 kHz: '
+                 'docs/backstepping-1khz.md); that is the opposite of a smooth signal.')
+    claim('BSC gives a smooth control signal, SMC chatters (figs. 6, 8)',
+          'total variation of u per second in the steady-state window (last 25 %) [A/s]; holds where '
+          f'TV(BSC+ABC) <= {TV_REL} TV(SMC) + {TV_ABS:g} and SMC chatters (TV(SMC) > {TV_ABS:g})',
+          [f'TV {lab}' for lab in labels], rows, note)
+
+    rows = []
+    for k in keys:
+        v = [_metric(hil, k, lab, 'steady_state_saturation_fraction') for lab in ('BSC', 'BSC+ABC')]
+        v.append(_metric(hil, k, 'BSC-1kHz+ABC', 'steady_state_saturation_fraction'))
+        rows.append({'ref': k, 'values': v, 'holds': max(v[:2]) < 0.05 if _known(*v[:2]) else None})
+
+    def at_limit(col: int) -> str:
+        refs = [r['ref'] for r in rows if _known(r['values'][col]) and r['values'][col] > 0.05]
+        return ', '.join(refs) or 'no reference'
+    note = (f'At the limit in steady state: BSC on {at_limit(0)}, BSC+ABC on {at_limit(1)}, BSC-1kHz+ABC on '
+            f'{at_limit(2)}. The discrete-time study (docs/paper-notes.md) shows why: with lambda in the '
+            "paper's ABC box the error dynamics are too fast for a 1 kHz zero-order hold.")
+    claim('the paper\'s backstepping law keeps u bounded and smooth at the 1 kHz card rate (implied by '
+          'its HIL setting)', 'share of steady-state ticks at the 10 mA current limit; holds below 5 % for '
+          'BSC and BSC+ABC (BSC-1kHz+ABC shown for comparison)',
+          ['BSC', 'BSC+ABC', 'BSC-1kHz+ABC'], rows, note)
+
+    rows = []
+    for k in ('sine', 'multisine'):
+        if k not in hil:
+            continue
+        e, amp = _metric(hil, k, 'SMC', 'max_error'), 0.05
+        rows.append({'ref': k, 'values': [e, e / amp if _known(e) else None],
+                     'holds': (not _known(e)) or e > amp})
+    stable = [r['ref'] for r in rows if r['holds'] is False]
+    note = (f"The lab's SMC (a standard design for the third-order system, docs/controllers.md) stays within "
+            f"the amplitude on {', '.join(stable) or 'neither sinusoid'}. " if stable else '')
+    claim('SMC is unstable on sinusoidal references (figs. 9, 10 omit it)',
+          'max |e1| of SMC [m] and as a share of the 0.05 m amplitude; holds if unbounded or above it',
+          ['max |e1| SMC [m]', 'share of amplitude'], rows,
+          note + 'The paper gives no SMC design or gains, so its instability can be neither reproduced nor '
+          'excluded for its own SMC.')
+
+    rows = []
+    for k in keys:
+        a, b = _metric(hil, k, 'BSC', 'objective'), _metric(hil, k, 'BSC+ABC', 'objective')
+        rows.append({'ref': k, 'values': [a, b, b / a if _known(a, b) and a > 0 else None],
+                     'holds': b <= a if _known(a, b) else None})
+    worse = [r['ref'] for r in rows if r['holds'] is False]
+    note = ('BSC untuned runs the law defaults (lambda = 5, gamma1 = 1e-10); BSC+ABC the best ABC point in '
+            'the paper\'s box 9 <= lambda <= 16. ')
+    if worse:
+        note += (f'On {", ".join(worse)} the best point of that box is worse than lambda = 5: every lambda '
+                 'in the box drives the sampled law onto the current limit, and the u^2 term of (5.1) then '
+                 'dominates. ')
+    claim('ABC tuning improves the backstepping controller', 'objective (5.1): BSC untuned vs BSC+ABC',
+          ['BSC', 'BSC+ABC', 'ratio'], rows, note)
+
+    rows = []
+    for k in ('step_0.2', 'step_0.3'):
+        if k not in hil:
+            continue
+        a, b = _metric(hil, k, 'BSC+ABC', 'settling_time'), _metric(hil, k, 'SMC', 'settling_time')
+        rows.append({'ref': k, 'values': [a, b, _metric(hil, k, 'BSC-1kHz+ABC', 'settling_time')],
+                     'holds': a >= b if _known(a, b) else True if _known(b) and not _known(a) else None})
+    claim('BSC converges more slowly than SMC', 'settling time into max(2 % of the step, 1 mm) [s] '
+          '(n/a: still outside the band at the end of the run; holds if BSC settles later or never)',
+          ['BSC+ABC', 'SMC', 'BSC-1kHz+ABC'], rows,
+          'Under the 0.1 m/s disturbance of the 0.2 m step a law without integral action or a disturbance '
+          'estimate keeps a steady offset of millimetres, so "settled" needs the band to be wide enough.')
     return out
+
+
+def variant_check(hil: dict) -> list[dict]:
+    """Issue 8 acceptance per reference: BSC-1kHz+ABC off the limit in steady state, TV(u) no higher than
+    the SMC's, objective within 2x of the best of SMC and PID."""
+    rows = []
+    for k in REFERENCES:
+        if k not in hil or 'BSC-1kHz+ABC' not in hil[k]:
+            continue
+        m = {name: _metric(hil, k, 'BSC-1kHz+ABC', name) for name in
+             ('objective', 'steady_state_saturation_fraction', 'steady_state_max_abs_u', 'tv_u_per_s_ss')}
+        best = min(v for v in (_metric(hil, k, 'SMC', 'objective'), _metric(hil, k, 'PID', 'objective'))
+                   if v is not None)
+        tv_smc = _metric(hil, k, 'SMC', 'tv_u_per_s_ss')
+        ratio = m['objective'] / best
+        ok = {'off the limit': m['steady_state_saturation_fraction'] == 0.0,
+              'TV <= SMC': m['tv_u_per_s_ss'] <= TV_REL * tv_smc + TV_ABS,
+              'J <= 2 best': ratio <= 2.0}
+        rows.append({'ref': k, **m, 'best_smc_pid': best, 'ratio': ratio, 'tv_smc': tv_smc, 'checks': ok,
+                     'pass': all(ok.values())})
+    return rows
 
 
 def write_report(out: Path, data: dict) -> Path:
@@ -393,9 +493,19 @@ def write_report(out: Path, data: dict) -> Path:
                  f"{fmt(p['gains']['lambda'], '.4f')} | {fmt(p['gains']['gamma1'], '.3g')} |")
     for variant in ('canonical', 'paper_phi'):
         objs = [r['objective'] for r in t2[variant]]
-        L.append(f"\n{variant}: objective median {np.median(objs):.5f}, spread {max(objs) - min(objs):.2e}, "
+        lams = [r['gains']['lambda'] for r in t2[variant]]
+        spread = max(objs) - min(objs)
+        L.append(f"\n{variant}: objective median {np.median(objs):.5f} (spread {spread:.2e}, "
+                 f"{spread / np.median(objs):.2%}), lambda {min(lams):.4f} .. {max(lams):.4f}, "
                  f"wall time per run median {np.median([r['wall_s'] for r in t2[variant]]):.1f} s.")
-    L.append('')
+    best = min(t2['canonical'], key=lambda r: r['objective'])
+    lam = best['gains']['lambda']
+    L.append(f"\nReading: the lab's best point is lambda = {lam:.4f}, gamma1 = {best['gains']['gamma1']:.3g} "
+             f"(objective {best['objective']:.5f}); the paper reports lambda = 13.558, gamma1 = 1e-10, "
+             'objective 2.1368. The level of the objective is not comparable: the paper gives neither the '
+             'units nor the current limit behind (5.1); here SI units and a 10 mA limit.'
+             + (f' The optimum lies at the top of the lambda box ({lam:.2f} of 16), where the law rides '
+                'the current limit (claims below; docs/paper-notes.md, "Tuner").' if lam > 15 else '') + '\n')
     L.append('## Final runs (HIL, lockstep, 1 kHz)\n')
     for key in REFERENCES:
         res = data['hil'][key]
@@ -407,7 +517,7 @@ def write_report(out: Path, data: dict) -> Path:
         for label, r in res.items():
             if label == 'figure':
                 continue
-            h = r['hil']
+            h = {**r['hil'], **r.get('bag_score', {})}  # the bag's score (present code) where the bag exists
             mo = data['model'][key][label]['objective']
             L.append(f"| {label} | {fmt(h['objective'])} | {fmt(1e3 * h['rms_error'], '.3g')} | "
                      f"{fmt(1e3 * h['steady_state_error'], '.3g')} | {fmt(1e3 * h['max_abs_u'], '.3g')} | "
@@ -416,16 +526,55 @@ def write_report(out: Path, data: dict) -> Path:
         L.append('')
     L.append('## The paper\'s claims (section 5) against the lab\n')
     for c in data['claims']:
-        verdict = 'agrees' if c['holds'] else 'does NOT agree'
-        vals = '; '.join(f'{k}: {v if not isinstance(v, tuple | list) else tuple(fmt(x) for x in v)}'
-                         for k, v in c['values'].items())
-        L.append(f"- **{c['claim']}** — measured: {c['measure']} = {vals}. The lab {verdict}.")
-    L.append('\nWhere the lab disagrees with the paper, the reasons are worked out in `docs/paper-notes.md` '
+        L.append(f"### {c['claim']}\n")
+        L.append(f"Measured: {c['measure']}.\n")
+        L.append('| reference | ' + ' | '.join(c['cols']) + ' | claim holds |')
+        L.append('|---|' + '---|' * (len(c['cols']) + 1))
+        for r in c['rows']:
+            holds = 'n/a' if r['holds'] is None else 'yes' if r['holds'] else 'no'
+            L.append(f"| {r['ref']} | " + ' | '.join(fmt(v) for v in r['values']) + f' | {holds} |')
+        L.append(f"\n**The lab {c['verdict']}.** {c['note']}\n")
+    L.append('## The 1 kHz variant (BSC-1kHz+ABC, `backstepping_dt`): acceptance\n')
+    L.append('Per reference: share of steady-state ticks at the current limit, max |u| in steady state, '
+             f'TV(u) in steady state against the SMC\'s (within {TV_REL} x + {TV_ABS:g} A/s), and the '
+             'objective against the best of SMC and PID (target: within 2x).\n')
+    L.append('| reference | J | best of SMC, PID | ratio | at limit (ss) | max abs u ss [mA] | TV ss [A/s] '
+             '| TV ss SMC [A/s] | pass |')
+    L.append('|---|---|---|---|---|---|---|---|---|')
+    for r in data['variant']:
+        failed = ', '.join(n for n, ok in r['checks'].items() if not ok)
+        L.append(f"| {r['ref']} | {fmt(r['objective'])} | {fmt(r['best_smc_pid'])} | "
+                 f"{fmt(r['ratio'], '.3f')} | {fmt(100 * r['steady_state_saturation_fraction'], '.1f')} % | "
+                 f"{fmt(1e3 * r['steady_state_max_abs_u'], '.3g')} | {fmt(r['tv_u_per_s_ss'], '.3g')} | "
+                 f"{fmt(r['tv_smc'], '.3g')} | {'yes' if r['pass'] else 'NO: ' + failed} |")
+    L.append('\nDerivation and the drift / disturbance / noise runs: `docs/backstepping-1khz.md`.\n')
+    L.append('Where the lab disagrees with the paper, the reasons are worked out in `docs/paper-notes.md` '
              '(errata, the discrete-time study of the backstepping law against the control rate) and '
              '`docs/backstepping-1khz.md` (the variant that works at 1 kHz).')
     path = out / 'README.md'
     path.write_text('\n'.join(L) + '\n')
     return path
+
+
+def report_only(out: Path) -> int:
+    """Rewrite the report from results.json; where the bags are still on disk, figures and scores are
+    made again with the present code."""
+    path = out / 'results.json'
+    if not path.exists():
+        print(f'reproduce: {path} does not exist; run tools/ehss reproduce first', file=sys.stderr)
+        return 2
+    data = json.loads(path.read_text())
+    for key, runs in data['hil'].items():
+        bags = [Path(r['bag']) for label, r in runs.items() if label != 'figure' and r.get('bag')]
+        if bags and all((b if b.is_absolute() else ROOT / b).exists() for b in bags):
+            plot_reference(out, key, runs)
+        else:
+            log(f'{key}: bags missing, figure and scores kept as they are')
+    data['claims'] = claims(data['hil'])
+    data['variant'] = variant_check(data['hil'])
+    path.write_text(json.dumps(data, indent=1, default=float) + '\n')
+    log(f'report {write_report(out, data)} (from {path})')
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -434,7 +583,12 @@ def main(argv: list[str] | None = None) -> int:
                     help='tiny budget (colony 10, 3 cycles, 2 seeds, 4 s episodes): a smoke run')
     ap.add_argument('--out', type=Path, default=ROOT / 'docs' / 'results', help='report folder')
     ap.add_argument('--skip-hil', action='store_true', help='model runs only (no ROS episodes, no bags)')
+    ap.add_argument('--report-only', action='store_true',
+                    help='rewrite README.md from OUT/results.json (figures and scores again from the bags '
+                         'that are still there)')
     args = ap.parse_args(argv)
+    if args.report_only:
+        return report_only(args.out)
     st = QUICK if args.quick else Settings()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -455,6 +609,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         data['hil'] = hil_runs(st, data['tuned'], out)
     data['claims'] = claims(data['hil'])
+    data['variant'] = variant_check(data['hil'])
     data['wall_s'] = time.perf_counter() - t0
     (out / 'results.json').write_text(json.dumps(data, indent=1, default=float) + '\n')
     report = write_report(out, data)

@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='extra plant parameter (ROS syntax), repeatable')
     parser.add_argument('--controller-param', action='append', default=[], metavar='NAME:=VALUE',
                         help='extra controller parameter (ROS syntax), repeatable')
-    parser.add_argument('--out', type=Path, default=None, help='output folder (default runs/demo_<UTC time>)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='output folder (default runs/demo_<mode>_<UTC time>)')
     parser.add_argument('--compare', nargs='+', default=[], metavar='LAW',
                         help='also run these controllers (e.g. smc pid) and overlay them in the plot/table')
     parser.add_argument('--timeout', type=float, default=None,

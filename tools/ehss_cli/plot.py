@@ -68,15 +68,18 @@ def plot_runs(traces: list, output: Path, title: str | None = None) -> Path:
     import numpy as np
 
     longest = max(traces, key=lambda tr: tr.t.size)
-    ax_x.plot(longest.t, longest.r, 'k--', lw=1.2, label='reference r')
+    ax_x.plot(longest.t, longest.r, 'k--', lw=1.2, label='reference r', zorder=20)
+    # a chattering / bang-bang trace would hide the others: the rougher the control, the lower it is drawn
+    roughness = [float(np.nansum(np.abs(np.diff(tr.u)))) for tr in traces]
+    depth = {i: 2 + rank for rank, i in enumerate(sorted(range(len(traces)), key=lambda j: -roughness[j]))}
     for i, tr in enumerate(traces):
-        c = COLORS[i % len(COLORS)]
+        c, z = COLORS[i % len(COLORS)], depth[i]
         n = min(tr.r.size, longest.r.size)
         if tr is not longest and not np.allclose(tr.r[:n], longest.r[:n], equal_nan=True):
-            ax_x.plot(tr.t, tr.r, '--', color=c, lw=1.0, label=f'reference ({tr.label})')
-        ax_x.plot(tr.t, tr.true_position, color=c, lw=1.4, label=tr.label)
-        ax_u.plot(tr.t, tr.u, color=c, lw=1.0, label=tr.label)
-        ax_e.plot(tr.t, tr.e1, color=c, lw=1.2, label=tr.label)
+            ax_x.plot(tr.t, tr.r, '--', color=c, lw=1.0, label=f'reference ({tr.label})', zorder=z)
+        ax_x.plot(tr.t, tr.true_position, color=c, lw=1.4, label=tr.label, zorder=z)
+        ax_u.plot(tr.t, tr.u, color=c, lw=1.0, label=tr.label, zorder=z)
+        ax_e.plot(tr.t, tr.e1, color=c, lw=1.2, label=tr.label, zorder=z)
     ax_x.set_ylabel('position x3 [m]')
     ax_x.set_title(title or 'Output performance')
     ax_u.set_ylabel('control input u [A]')
@@ -86,7 +89,7 @@ def plot_runs(traces: list, output: Path, title: str | None = None) -> Path:
     ax_e.set_xlabel('time [s]')
     for ax in axes:
         ax.grid(True, alpha=0.3)
-        ax.legend(loc='best', fontsize=8)
+        ax.legend(loc='best', fontsize=8).set_zorder(30)
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110)
     plt.close(fig)

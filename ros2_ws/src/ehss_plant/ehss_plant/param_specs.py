@@ -86,7 +86,8 @@ NODE_SPECS: tuple[Spec, ...] = (
          1e-3, 3600.0),
     Spec('lockstep_on_timeout', 'republish', 'lockstep timeout action: republish state k and keep '
          'waiting | hold (integrate step k with the held command)', choices=('republish', 'hold')),
-    Spec('autostart', True, 'lockstep: start the exchange as soon as a controller is matched'),
+    Spec('autostart', True, 'lockstep: start the exchange as soon as a controller is matched '
+         '(false: only when paused is set false)'),
     Spec('paused', False, 'lockstep: stop publishing new steps (services still work)'),
     Spec('max_steps', 0, 'lockstep: pause after reaching this step (0 = never)', 0, 2**62),
     Spec('publish_joint_states', True, 'also publish sensor_msgs/JointState every tick'),

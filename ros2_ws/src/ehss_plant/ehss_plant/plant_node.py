@@ -84,7 +84,9 @@ class _Stats:
     """Period-error ring buffer and counters."""
 
     def __init__(self) -> None:
-        self.err = np.zeros(_STATS_RING, dtype=np.float64)
+        # written through once here, so its 4.8 MB are resident from the start (np.zeros maps pages lazily:
+        # RSS then grew by 0.4 MB a minute for the first 10 minutes, which looks like a leak in a soak)
+        self.err = np.full(_STATS_RING, 0.0)
         self.n = 0
         self.max_err = 0.0
         self.mark = 0  # n at the previous diagnostics report
@@ -211,6 +213,8 @@ class PlantNode(Node):
                 self._cfg[n] = self._value(n)
         if 'paused' in names and not self._cfg['paused']:
             self._need_publish = True
+            if not self._cfg['autostart']:
+                self._exchange = True  # without autostart, unpausing is what starts the exchange
 
     # ------------------------------------------------------------------ state
     def _reset_counters(self) -> None:

@@ -15,11 +15,13 @@ Metric definitions (``t`` of shape (n,), ``dt`` the tick):
 - ``steady_state_error`` (mean |e1|), ``steady_state_rms_error``, ``steady_state_max_error``: over the
   steady-state window = the last ``steady_fraction`` (25 %) of the run;
 - ``max_abs_u`` [A]; ``saturation_fraction``: share of ticks whose law output was clipped by the current
-  limit (given as ``saturated``, or ``|u| >= current_limit``);
+  limit (given as ``saturated``, or ``|u| >= current_limit``); ``steady_state_max_abs_u`` and
+  ``steady_state_saturation_fraction``: the same two over the steady-state window;
 - ``tv_u_per_s``: total variation of u, sum |u[k+1] - u[k]|, per second of run [A/s];
   ``tv_u_per_s_ss`` the same over the steady-state window (chattering shows here);
 - ``settling_time`` [s]: the first time after which |e1| stays within ``settle_band`` (default 2 % of the
-  reference's range, at least 1 mm) up to the end; NaN if the run ends outside the band;
+  reference's excursion from the initial output, max |r(t) - y(0)|, or of its range if larger; at least
+  1 mm) up to the end; NaN if the run ends outside the band;
 - ``objective_error``, ``objective_effort``: the two sums of eq. (5.1) separately (objective = both).
 """
 
@@ -37,7 +39,8 @@ MIN_SETTLE_BAND = 1e-3  # [m]
 #: order of the metric arrays in RunEpisode responses
 METRIC_NAMES = ('rms_error', 'max_error', 'steady_state_error', 'steady_state_rms_error',
                 'steady_state_max_error', 'max_abs_u', 'saturation_fraction', 'tv_u_per_s', 'tv_u_per_s_ss',
-                'settling_time', 'objective_error', 'objective_effort')
+                'settling_time', 'objective_error', 'objective_effort', 'steady_state_max_abs_u',
+                'steady_state_saturation_fraction')
 
 
 def _rsum(a: np.ndarray) -> np.ndarray:
@@ -122,12 +125,21 @@ def metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, *, r: np.ndarray | Non
     else:
         sat = np.zeros(v.shape, dtype=bool)
     out['saturation_fraction'] = np.count_nonzero(sat, axis=-1) / sat.shape[-1]
+    out['steady_state_max_abs_u'] = np.abs(uss).max(axis=-1)
+    out['steady_state_saturation_fraction'] = np.count_nonzero(sat[..., ss0:], axis=-1) / (n - ss0)
     out['tv_u_per_s'] = _rsum(np.abs(np.diff(v, axis=-1))) / max(duration, dt)
     out['tv_u_per_s_ss'] = _rsum(np.abs(np.diff(uss, axis=-1))) / max((uss.shape[-1] - 1) * dt, dt)
     if settle_band is None:
-        span = float(np.ptp(r)) if r is not None and np.size(r) else 0.0
-        settle_band = max(0.02 * span, MIN_SETTLE_BAND)
-    outside = ~(ae <= settle_band)  # NaN counts as outside
+        span = np.zeros(e.shape[0])
+        if r is not None and np.size(r):
+            # the reference's excursion from where the output started (a step from rest at t = 0 has
+            # ptp(r) = 0) and its own range, whichever is larger
+            rr = np.asarray(r, dtype=float).reshape(-1, t.size)
+            span = np.maximum(np.abs(rr - (rr[:, :1] + e[:, :1])).max(axis=-1), np.ptp(rr, axis=-1))
+        band = np.maximum(0.02 * span, MIN_SETTLE_BAND)
+    else:
+        band = np.broadcast_to(np.asarray(settle_band, dtype=float), e.shape[:1])
+    outside = ~(ae <= band[:, None])  # NaN counts as outside
     any_out = outside.any(axis=-1)
     last_out = n - 1 - np.argmax(outside[..., ::-1], axis=-1)
     settle = np.where(any_out, t[np.minimum(last_out + 1, n - 1)] - t[0], 0.0)
