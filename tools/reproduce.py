@@ -344,6 +344,15 @@ def _verdict(rows: list[dict]) -> str:
     return 'agrees' if n == m else 'does NOT agree' if n == 0 else f'agrees on {n} of {m} references only'
 
 
+def _slower(a: float | None, b: float | None) -> bool | None:
+    """Settling time a later than b; a run that never settles (None/NaN) is slower than one that does."""
+    if _known(a, b):
+        return a >= b
+    if not _known(a) and not _known(b):
+        return None
+    return not _known(a)
+
+
 def claims(hil: dict) -> list[dict]:
     """What the lab measures for each claim of the paper's section 5: per reference the measured values
     (``cols``), whether the claim holds there (None = not measurable), a verdict and a data-driven note."""
@@ -425,17 +434,24 @@ def claims(hil: dict) -> list[dict]:
           ['BSC', 'BSC+ABC', 'ratio'], rows, note)
 
     rows = []
+    never = []
     for k in ('step_0.2', 'step_0.3'):
         if k not in hil:
             continue
         a, b = _metric(hil, k, 'BSC+ABC', 'settling_time'), _metric(hil, k, 'SMC', 'settling_time')
         rows.append({'ref': k, 'values': [a, b, _metric(hil, k, 'BSC-1kHz+ABC', 'settling_time')],
-                     'holds': a >= b if _known(a, b) else True if _known(b) and not _known(a) else None})
+                     'holds': _slower(a, b)})
+        for lab, v in (('BSC+ABC', a), ('SMC', b)):
+            if not _known(v):
+                e = _metric(hil, k, lab, 'steady_state_max_error')
+                never.append(f'{lab} on {k} (steady-state error up to {fmt(1e3 * e, ".3g")} mm)'
+                             if _known(e) else f'{lab} on {k}')
     claim('BSC converges more slowly than SMC', 'settling time into max(2 % of the step, 1 mm) [s] '
-          '(n/a: still outside the band at the end of the run; holds if BSC settles later or never)',
-          ['BSC+ABC', 'SMC', 'BSC-1kHz+ABC'], rows,
-          'Under the 0.1 m/s disturbance of the 0.2 m step a law without integral action or a disturbance '
-          'estimate keeps a steady offset of millimetres, so "settled" needs the band to be wide enough.')
+          '(n/a: still outside the band at the end of the run; holds if BSC settles later, or never while '
+          'SMC does)', ['BSC+ABC', 'SMC', 'BSC-1kHz+ABC'], rows,
+          ('Never settled: ' + '; '.join(never) + '. A law without integral action or a disturbance '
+           'estimate keeps a steady offset against the spring load (and the 0.1 m/s disturbance of the '
+           '0.2 m step).') if never else '')
     return out
 
 
