@@ -129,9 +129,10 @@ def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp
     runs = {name: _episode(executor, node, client, seed, tmp_path / f'tuner_{name}', tmp_path / f'rec_{name}')
             for name, seed in (('a', 3), ('b', 3), ('c', 4))}
     ps, vc = f'{NS}/plant_state', f'{NS}/valve_command'
-    # the tuner's own bags: plant_state + valve_command of steps 0..N, log time = plant time
+    # the tuner's own bags: the four lab topics of steps 0..N, log time = plant time
     (ta_raw, ta), (tb_raw, tb), (_, tc) = (_read(tmp_path / f'tuner_{n}') for n in 'abc')
-    assert {t: len(v) for t, v in ta.items()} == {ps: N_STEPS + 1, vc: N_STEPS + 1}
+    lab4 = [ps, vc, f'{NS}/reference', f'{NS}/controller_state']
+    assert {t: len(v) for t, v in ta.items()} == {t: N_STEPS + 1 for t in lab4}
     assert ta == tb  # every field of every message
     for topic in (ps, vc):
         assert [t for t, _ in ta_raw[topic]] == [t for t, _ in tb_raw[topic]]  # log times
