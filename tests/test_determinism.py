@@ -70,7 +70,9 @@ def _episode(executor, node, client, seed: int, tuner_bag: Path, rec_bag: Path) 
                                  record_path=str(tuner_bag))
         res = call_service(executor, client, req, timeout=120)
         assert res.result.result == 1, res.result.error_message
-        time.sleep(1.0)  # the recorder drains its queues
+        # stop the recorder once its bag on disk holds the episode's last message on every topic: under
+        # load a reliable DDS reader may get a lost burst re-sent only after the writer's next heartbeat
+        assert _wait_recorded(rec_bag, (0, N_STEPS * 1_000_000), 60.0), rec.output()[-2000:]
         rec.send_signal(signal.SIGINT)
         assert rec.wait(30) == 0, rec.output()
     finally:
@@ -78,6 +80,21 @@ def _episode(executor, node, client, seed: int, tuner_bag: Path, rec_bag: Path) 
     stats = [json.loads(ln)['recorder'] for ln in rec.output().splitlines() if ln.startswith('{"recorder":')]
     assert stats and stats[-1]['error'] is None
     return {'objective': res.objective, 'recorder': stats[-1]}
+
+
+def _wait_recorded(bag: Path, stamp: tuple[int, int], timeout: float) -> bool:
+    """Until the (unfinished) bag holds a message stamped ``stamp`` on every lab topic."""
+    from ehss_record.bag import BagError, BagReader
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            have = {m.topic for m, msg in BagReader(bag).decoded(LAB) if _stamp(_plain(msg)) == stamp}
+        except (BagError, OSError):
+            have = set()
+        if have == set(LAB):
+            return True
+        time.sleep(0.25)
+    return False
 
 
 def _plain(v):
@@ -148,7 +165,8 @@ def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp
     assert set(ra) == set(LAB) == set(rb)
     ra, rb, rc = ({t: _episode_part(v) for t, v in r.items()} for r in (ra, rb, rc))
     for topic in LAB:  # every publisher has qos_depth 2000: complete, equal message for message
-        assert len(ra[topic]) >= N_STEPS and ra[topic] == rb[topic], topic
+        assert len(ra[topic]) >= N_STEPS and ra[topic] == rb[topic], (
+            topic, len(ra[topic]), len(rb[topic]), runs['a']['recorder'], runs['b']['recorder'])
     assert [m['step'] for m in ra[ps]] == list(range(N_STEPS + 1))
     assert ra[ps] == ta[ps]  # the very states the tuner saw
     assert ra[ps] != rc[ps]

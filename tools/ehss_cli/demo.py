@@ -315,6 +315,11 @@ def run_episode(args: argparse.Namespace, controller: str, mode: str, bag: Path,
                                    f'within {timeout:.0f} s')
         t_run = time.monotonic() - t0
         orch.spin_until(lambda: False, 0.3, procs)  # last messages reach the recorder
+        # the recorder stores the plant's parameters (for resim) once the plant answers its query: a
+        # short run can end before that, so keep the plant up until they are in the bag's metadata
+        if not orch.spin_until(lambda: _has_plant_parameters(bag), 15, procs):
+            print('  warning: the recorder did not store the plant parameters (resim will use defaults)',
+                  flush=True)
     except BaseException:
         for p in reversed(procs):
             p.stop()
@@ -329,6 +334,15 @@ def run_episode(args: argparse.Namespace, controller: str, mode: str, bag: Path,
     plant = _last_json(procs[1].text(), 'ehss_plant summary: ') or {}
     rec = (_last_json(procs[0].text(), '{"recorder":') or {}).get('recorder') or {}
     return plant, rec, t_run
+
+
+def _has_plant_parameters(bag: Path) -> bool:
+    from ehss_record.bag import BagError, read_metadata
+    from ehss_record.recorder_node import PLANT_PARAMS_KEY
+    try:
+        return PLANT_PARAMS_KEY in (read_metadata(bag).get('custom_data') or {})
+    except BagError:
+        return False
 
 
 def run(args: argparse.Namespace) -> int:

@@ -243,6 +243,28 @@ class BagRecorder:
             'topics': topics,
         }
 
+    def drain(self, spin: Any, quiet: float = 0.2, limit: float = 3.0) -> None:
+        """Before :meth:`close`: write what DDS still holds for us and finish the plant-parameter snapshot.
+
+        ``spin(timeout_s)`` spins the node's executor once. Returns when no message arrived for ``quiet``
+        seconds and no snapshot is pending, or after ``limit`` seconds.
+        """
+        t = last_t = time.monotonic()
+        end, last_n = t + limit, self.writer.message_count
+        while t < end and not self.writer.closed:
+            want_snapshot = self.plant_node is not None and PLANT_PARAMS_KEY not in self.writer.custom_data
+            if want_snapshot:  # none taken yet (a short run): ask now, and again until it is answered
+                self._next_snapshot = 0.0
+                self._snapshot_plant_parameters()
+            spin(0.02)
+            t = time.monotonic()
+            if self.writer.message_count != last_n:
+                last_n, last_t = self.writer.message_count, t
+                continue
+            plant_there = self._param_client is not None and self._param_client.services_are_ready()
+            if t - last_t >= quiet and self._param_future is None and not (want_snapshot and plant_there):
+                break
+
     def close(self) -> dict[str, Any]:
         """Destroy the subscriptions, finalise the bag (stats go to metadata custom_data)."""
         for sub in self._subs.values():
@@ -319,9 +341,14 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    # SIGINT/SIGTERM end the loop but not the context, so what DDS has delivered is still written (drain)
+    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stop.append(signum))
     node = Node('ehss_recorder', namespace='/ehss')
     rec = None
     rc = 0
@@ -349,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         t_end = time.monotonic() + p['duration'] if p['duration'] > 0 else float('inf')
         next_poll = 0.0
         try:
-            while rclpy.ok() and time.monotonic() < t_end and rec.error is None:
+            while rclpy.ok() and not stop and time.monotonic() < t_end and rec.error is None:
                 executor.spin_once(timeout_sec=0.05)
                 now = time.monotonic()
                 if now >= next_poll:
@@ -357,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
                     next_poll = now + 0.1
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        if rclpy.ok():
+            rec.drain(lambda timeout: executor.spin_once(timeout_sec=timeout))
         rc = 1 if rec.error else 0
     finally:
         if rec is not None:
