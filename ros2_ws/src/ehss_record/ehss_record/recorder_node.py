@@ -160,13 +160,10 @@ class BagRecorder:
             except Exception as exc:  # noqa: BLE001 - a failed query only loses the snapshot
                 self.node.get_logger().warning(f'plant parameter snapshot failed: {exc}')
                 return
-            out = {}
-            for name, v in zip(names, values, strict=False):
-                if v.type != 0:  # PARAMETER_NOT_SET
-                    val = parameter_value_to_python(v)
-                    out[name] = list(val) if isinstance(val, (list, tuple)) or hasattr(val, 'tolist') else val
-            if out and not self.writer.closed:
-                text = json.dumps(out, sort_keys=True)
+            got = {name: parameter_value_to_python(v) for name, v in zip(names, values, strict=False)
+                   if v.type != 0}  # 0 = PARAMETER_NOT_SET
+            if got and not self.writer.closed:
+                text = plant_params_json(got)
                 if self.writer.custom_data.get(PLANT_PARAMS_KEY) != text:
                     self.writer.custom_data[PLANT_PARAMS_KEY] = text
                     try:
@@ -281,6 +278,16 @@ class BagRecorder:
         except BagError as exc:
             s['error'] = s['error'] or str(exc)
         return s
+
+
+def plant_params_json(values: dict[str, Any]) -> str:
+    """custom_data text of a plant-parameter snapshot (:data:`PLANT_PARAMS_KEY`): the model parameters
+    and ``mode`` of ``values`` (name -> Python value), as sorted JSON."""
+    from ehss_plant.param_specs import PLANT_NAMES
+
+    keep = set(PLANT_NAMES) | {'mode'}
+    return json.dumps({k: list(v) if isinstance(v, list | tuple) or hasattr(v, 'tolist') else v
+                       for k, v in values.items() if k in keep}, sort_keys=True)
 
 
 def _declare(node: Any) -> dict[str, Any]:

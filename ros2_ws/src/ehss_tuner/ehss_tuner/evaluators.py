@@ -492,19 +492,15 @@ class HilEvaluator:
     def _open_bag(self, path: str, plant_params: dict, seed: int):
         """A bag of the episode: the four lab topics (log time = plant time) and, in custom_data, the
         plant's parameters with the episode's effective seed (so ``tools/ehss resim`` re-runs it)."""
-        import json
-
-        from ehss_plant.param_specs import PLANT_NAMES
         from ehss_record.bag import BagWriter
-        from ehss_record.recorder_node import PLANT_PARAMS_KEY
+        from ehss_record.recorder_node import PLANT_PARAMS_KEY, plant_params_json
         types = {'plant_state': 'PlantState', 'valve_command': 'ValveCommand', 'reference': 'Reference',
                  'controller_state': 'ControllerState'}
         topics = {k: f'{self._ns}/{k}' for k in types}
-        snap = {k: (list(v) if isinstance(v, list | tuple) or hasattr(v, 'tolist') else v)
-                for k, v in plant_params.items() if k in PLANT_NAMES or k == 'mode'}
-        snap['seed'] = int(plant_params['seed']) + int(seed)  # the plant draws from seed + seed_offset
+        # the plant draws from seed + seed_offset
+        snap = {**plant_params, 'seed': int(plant_params['seed']) + int(seed)}
         w = BagWriter(path, {topics[k]: (f'ehss_msgs/msg/{t}', None) for k, t in types.items()},
-                      custom_data={PLANT_PARAMS_KEY: json.dumps(snap, sort_keys=True)})
+                      custom_data={PLANT_PARAMS_KEY: plant_params_json(snap)})
         self.recorder = (w, topics)
         return w
 
