@@ -336,6 +336,11 @@ def _known(*vals) -> bool:
     return all(v is not None and math.isfinite(v) for v in vals)
 
 
+def _tv_within(a: float, b: float) -> bool:
+    """Steady-state TV(u) ``a`` no higher than ``b`` within the round-off margin TV_REL, TV_ABS."""
+    return a <= TV_REL * b + TV_ABS
+
+
 def _verdict(rows: list[dict]) -> str:
     decided = [r['holds'] for r in rows if r['holds'] is not None]
     if not decided:
@@ -369,11 +374,11 @@ def claims(hil: dict) -> list[dict]:
         tv = {lab: _metric(hil, k, lab, 'tv_u_per_s_ss') for lab in labels}
         a, b = tv['BSC+ABC'], tv['SMC']
         rows.append({'ref': k, 'values': [tv[lab] for lab in labels],
-                     'holds': (a <= TV_REL * b + TV_ABS and b > TV_ABS) if _known(a, b) else None})
+                     'holds': (_tv_within(a, b) and b > TV_ABS) if _known(a, b) else None})
     sat = {k: _metric(hil, k, 'BSC+ABC', 'steady_state_saturation_fraction') for k in keys}
     bang = [k for k, v in sat.items() if v is not None and v > 0.5]
     calm = [r['ref'] for r in rows if _known(r['values'][2], r['values'][3])
-            and r['values'][2] <= TV_REL * r['values'][3] + TV_ABS]
+            and _tv_within(r['values'][2], r['values'][3])]
     note = (f"SMC (with its boundary layer) does not chatter on {', '.join(calm)}: its steady-state TV(u) is "
             'no higher than that of the smooth 1 kHz backstepping variant. ' if calm else '')
     if bang:
@@ -387,8 +392,8 @@ def claims(hil: dict) -> list[dict]:
 
     rows = []
     for k in keys:
-        v = [_metric(hil, k, lab, 'steady_state_saturation_fraction') for lab in ('BSC', 'BSC+ABC')]
-        v.append(_metric(hil, k, 'BSC-1kHz+ABC', 'steady_state_saturation_fraction'))
+        v = [_metric(hil, k, lab, 'steady_state_saturation_fraction')
+             for lab in ('BSC', 'BSC+ABC', 'BSC-1kHz+ABC')]
         rows.append({'ref': k, 'values': v, 'holds': max(v[:2]) < 0.05 if _known(*v[:2]) else None})
 
     def at_limit(col: int) -> str:
@@ -469,7 +474,7 @@ def variant_check(hil: dict) -> list[dict]:
         tv_smc = _metric(hil, k, 'SMC', 'tv_u_per_s_ss')
         ratio = m['objective'] / best
         ok = {'off the limit': m['steady_state_saturation_fraction'] == 0.0,
-              'TV <= SMC': m['tv_u_per_s_ss'] <= TV_REL * tv_smc + TV_ABS,
+              'TV <= SMC': _tv_within(m['tv_u_per_s_ss'], tv_smc),
               'J <= 2 best': ratio <= 2.0}
         rows.append({'ref': k, **m, 'best_smc_pid': best, 'ratio': ratio, 'tv_smc': tv_smc, 'checks': ok,
                      'pass': all(ok.values())})
