@@ -17,9 +17,9 @@ import yaml
 from ehss_controller import laws
 from ehss_controller.closed_loop import paper_step_plant, simulate, simulate_batch
 from ehss_controller.laws.common import PAPER_BACKSTEPPING
+from ehss_controller.objective import score_traces
 from ehss_controller.reference import PAPER_REFERENCES
 from ehss_plant.model import PlantParams
-from ehss_tuner.objective import score_traces
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'ros2_ws' / 'src' / 'ehss_controller' / 'config' / 'backstepping_dt.yaml'
@@ -30,7 +30,7 @@ _CACHE: dict = {}
 
 def shipped() -> dict[str, float]:
     doc = yaml.safe_load(CONFIG.read_text())
-    params = doc['/**']['ros__parameters']
+    params = doc['/**/ehss_controller']['ros__parameters']
     assert params['controller'] == 'backstepping_dt'
     return {k: float(v) for k, v in params['backstepping_dt'].items()}
 
@@ -150,6 +150,24 @@ def test_objective_within_2x_of_best_smc_and_pid(ref):
     assert m['objective'] <= 2.0 * best, (m['objective'], baselines)
 
 
+@pytest.mark.parametrize('delay', [0, 1, 2])
+@pytest.mark.parametrize('limit', [0.01, 0.05])
+def test_command_delay_stays_off_the_limit(delay, limit):
+    """What a realtime run adds: the command answering state k applied at tick k + delay. The shipped gains
+    stay smooth, off the limit and within 2x of the SMC (shipped defaults) at 0-2 ticks and 10/50 mA
+    (tools/study_delay.py covers the full grid against tuned SMC/PID too)."""
+    plant = paper_step_plant()
+    kw = dict(duration=20.0, command_delay_ticks=delay, current_limit=limit)
+    tr = simulate('backstepping_dt', shipped(), plant, 'step:0.2', **kw)
+    smc = simulate('smc', None, plant, 'step:0.2', **kw)
+    ss = steady(tr)
+    assert not tr.saturated[0, ss].any()
+    assert np.max(np.abs(tr.e1[0, ss])) < 1e-4
+    m, m_smc = score_traces(tr), score_traces(smc)
+    assert m['tv_u_per_s_ss'][0] <= 1.05 * m_smc['tv_u_per_s_ss'][0] + 1e-6
+    assert m['objective'][0] <= 2.0 * m_smc['objective'][0]
+
+
 def test_paper_surface_pole_explains_1khz_failure():
     """h = 0 hides a pole at -(lambda^4 + lambda^3/2 + lambda); the ZOH loop needs |p| T < 2 (D1). With the
     paper's lambda = 13.5585 (|p| = 35054 rad/s) the boundary is 17.5 kHz: 16 kHz saturates, 18 kHz is
@@ -157,12 +175,12 @@ def test_paper_surface_pole_explains_1khz_failure():
     base = dict(PAPER_BACKSTEPPING, adapt_mode=2, sign_mode=2, epsilon=0.05)
     sat = {}
     for rate in (16000, 18000):
-        tr = simulate('backstepping', base, paper_step_plant(), 'step:0.2', duration=1.0,
+        tr = simulate('backstepping_paper', base, paper_step_plant(), 'step:0.2', duration=1.0,
                       control_rate_hz=rate)
         sat[rate] = tr.saturated[0, tr.t > 0.5].mean()
     assert sat[16000] > 0.5 and sat[18000] < 0.05, sat
     # paper-faithful at 1 kHz (regressor normalised so its adaptation does not overflow): at the limits
-    tr = simulate('backstepping', dict(PAPER_BACKSTEPPING, phi_scale=1), paper_step_plant(), 'step:0.2',
+    tr = simulate('backstepping_paper', dict(PAPER_BACKSTEPPING, phi_scale=1), paper_step_plant(), 'step:0.2',
                   duration=2.0)
     assert tr.saturated[0, tr.t > 1.0].mean() > 0.5
     tr = simulate('backstepping_dt', shipped(), paper_step_plant(), 'step:0.2', duration=2.0)
@@ -288,3 +306,24 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
     finally:
         rc = proc.stop()
     assert rc in (0, -2, 130), proc.output()
+
+
+def test_model_evaluator_tunes_at_a_command_delay():
+    """EpisodeSpec.command_delay_ticks reaches the kernel: the tuner's model evaluator scores an episode with
+    the delay exactly as the closed-loop simulator does, and differently from no delay (ABC tunes for it)."""
+    from ehss_controller import experiments
+    from ehss_controller.objective import score_traces as score
+    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+
+    def spec(delay: int) -> EpisodeSpec:
+        return EpisodeSpec(law='backstepping_dt', plant=experiments.plant('step_0.2'),
+                           reference=experiments.EXPERIMENTS['step_0.2'].reference_text, duration=2.0,
+                           command_delay_ticks=delay)
+    X = np.array([[200.0], [300.0]])                       # two candidate c3 values, one batch
+    j2 = ModelEvaluator(['c3'], spec(2))(X)
+    j0 = ModelEvaluator(['c3'], spec(0))(X)
+    for i, c3 in enumerate(X[:, 0]):
+        tr = simulate('backstepping_dt', {'c3': c3}, experiments.plant('step_0.2'), 'step:0.2', duration=2.0,
+                      command_delay_ticks=2)
+        assert j2[i] == score(tr)['objective'][0]
+    assert np.all(j2 != j0)

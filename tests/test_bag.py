@@ -49,6 +49,17 @@ def installed_msg(type_name: str) -> str:
     raise FileNotFoundError(type_name)
 
 
+#: the value make_message gives a field of each type at step k (``name``: the field's name)
+_FIELD_VALUES = {
+    'double': lambda name, k: k * 0.001 + len(name),
+    **dict.fromkeys(('uint64', 'int64', 'uint32', 'int32'), lambda name, k: k),
+    'boolean': lambda name, k: k % 2 == 1,
+    'string': lambda name, k: 'x' * (k % 7),
+    'sequence<double>': lambda name, k: [k + 0.5] * (k % 3),
+    'sequence<string>': lambda name, k: ['piston'] * (k % 3),
+}
+
+
 def make_message(type_name: str, k: int):
     """A message of `type_name` whose fields all depend on k (strings and sequences of varying size)."""
     from ehss_record.bag import message_class
@@ -61,20 +72,10 @@ def make_message(type_name: str, k: int):
     for name, typ in msg.get_fields_and_field_types().items():
         if name == 'header':
             continue
-        if typ == 'double':
-            setattr(msg, name, k * 0.001 + len(name))
-        elif typ in ('uint64', 'int64', 'uint32', 'int32'):
-            setattr(msg, name, k)
-        elif typ == 'boolean':
-            setattr(msg, name, k % 2 == 1)
-        elif typ == 'string':
-            setattr(msg, name, 'x' * (k % 7))
-        elif typ == 'sequence<double>':
-            setattr(msg, name, [k + 0.5] * (k % 3))
-        elif typ == 'sequence<string>':
-            setattr(msg, name, ['piston'] * (k % 3))
-        elif typ == 'builtin_interfaces/Time':
+        if typ == 'builtin_interfaces/Time':
             getattr(msg, name).sec = k
+        elif typ in _FIELD_VALUES:
+            setattr(msg, name, _FIELD_VALUES[typ](name, k))
     return msg
 
 
@@ -283,7 +284,7 @@ def test_sigkill_leaves_a_readable_bag_and_recover_finalises_it(tmp_bag_dir: Pat
     assert r.truncated or len(steps) >= flushed  # a kill between chunks leaves a clean cut
     assert len(steps) >= flushed
     assert steps == list(range(len(steps)))  # complete and in order up to the last complete chunk
-    meta = recover(bag)
+    meta, _report = recover(bag)
     assert meta['message_count'] == len(steps)
     with AnyReader([bag]) as reader:
         assert [reader.deserialize(raw, c.msgtype).step for c, _t, raw in reader.messages()] == steps

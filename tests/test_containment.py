@@ -1,10 +1,11 @@
 """Containment: DDS discovery never leaves this machine.
 
-Static part (grep over tools/, tests/, ehss-env.sh, .ci/run and the packages' default configs): every
-file that sets a discovery variable sets it to localhost, nothing names static peers or a DDS profile
-that could add remote locators, every script that starts ROS processes or calls ``rclpy.init`` keeps
-discovery on localhost (itself, or through the env script that ``tools/ehss`` sources), and the CI
-entry point reaches the suite only through ``tools/ehss``. Runtime part: the environment of a started
+Static part (grep over tools/, tests/, the lab runtime, ehss-env.sh, .ci/run and the packages' default
+configs): every file that sets a discovery variable sets it to localhost, nothing names static peers or a
+DDS profile that could add remote locators, the env script holds exactly the runtime's containment lines,
+every script that starts ROS processes or calls ``rclpy.init`` keeps discovery on localhost (itself,
+through ``ehss_lab.runtime``, or through the env script that ``tools/ehss`` sources), and the CI entry
+point reaches the suite only through ``tools/ehss``. Runtime part: the environment of a started
 node (``/proc/PID/environ``), also when the parent environment asks for subnet discovery.
 """
 from __future__ import annotations
@@ -17,9 +18,11 @@ from pathlib import Path
 
 import pytest
 
+from ehss_lab import runtime
 from rosutil import ROOT, ros_env, start_executable
 
-SCAN = [ROOT / 'tools', ROOT / 'tests', ROOT / 'ehss-env.sh', ROOT / '.ci' / 'run']
+SCAN = [ROOT / 'tools', ROOT / 'tests', ROOT / 'ros2_ws' / 'src' / 'ehss_lab', ROOT / 'ehss-env.sh',
+        ROOT / '.ci' / 'run']
 CONFIGS = sorted((ROOT / 'ros2_ws' / 'src').glob('*/config/*'))
 TEXT_SUFFIXES = {'', '.py', '.sh', '.bash', '.yaml', '.yml', '.xml', '.toml', '.cfg', '.json', '.md'}
 
@@ -58,7 +61,7 @@ def test_every_discovery_setting_is_localhost() -> None:
             seen += 1
             ok = value == 'LOCALHOST' if var == 'ROS_AUTOMATIC_DISCOVERY_RANGE' else value == '1'
             assert ok, f'{f.relative_to(ROOT)} sets {var}={value}'
-    assert seen >= 6  # env script, setup.sh, rosutil, CLI launchers, soak, benchmarks
+    assert seen >= 4  # the env script and the runtime's CONTAINMENT_ENV, each both variables
 
 
 def test_no_static_peers_or_dds_profiles() -> None:
@@ -76,8 +79,14 @@ def test_env_script_and_ci_path_keep_discovery_local() -> None:
     env = _read(ROOT / 'ehss-env.sh')
     assert re.search(r'^export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST$', env, re.M)
     assert re.search(r'^export ROS_LOCALHOST_ONLY=1$', env, re.M)
+    assert re.search(r'^export RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS$', env, re.M)
+    # one list of variables: the env script holds the runtime's lines, in order, as one block
+    lines = runtime.env_script_lines(ROOT)
+    assert '\n'.join(lines) in env, 'ehss-env.sh is not generated from ehss_lab.runtime (run tools/setup.sh)'
     m = re.search(r'ROS_DOMAIN_ID="\$\{ROS_DOMAIN_ID:-(\d+)\}"', env)
-    assert m and 0 <= int(m.group(1)) <= 232
+    # an interactive shell's default id never collides with the ids runs reserve
+    assert m and int(m.group(1)) in runtime.ENV_SCRIPT_DOMAIN_RANGE
+    assert int(m.group(1)) not in runtime.DOMAIN_RANGE
     # .ci/run -> tools/ehss test -> (sources ehss-env.sh) -> main.py: no way around the env script
     ci = _read(ROOT / '.ci' / 'run')
     assert re.search(r'^exec tools/ehss test$', ci, re.M)
@@ -85,32 +94,36 @@ def test_env_script_and_ci_path_keep_discovery_local() -> None:
     i_src = ehss.find('. "$ROOT/ehss-env.sh"')
     i_exec = ehss.find('exec python "$ROOT/tools/ehss_cli/main.py"')
     assert 0 <= i_src < i_exec
-    setup = _read(ROOT / 'tools' / 'setup.sh')  # writes the env script: the template must say the same
-    assert 'export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in setup
-    assert 'export ROS_LOCALHOST_ONLY=1' in setup
+    setup = _read(ROOT / 'tools' / 'setup.sh')  # writes the env script from the runtime
+    assert '-m ehss_lab.runtime --print-env' in setup and '$CONTAINMENT_LINES' in setup
 
 
 ROS_USE = re.compile(r'rclpy\.init\(|subprocess\.(Popen|run|call|check_call|check_output)\(|'
-                     r"start_executable\(|'lib' / |/ 'lib' /|lib/ehss_")
+                     r"start_executable\(|'lib' / |/ 'lib' /|lib/ehss_|ManagedProcess\(|executable\(|"
+                     r'run_episode\(|Orchestrator\(')
+ROS_WORDS = ('rclpy', 'ros2_ws', 'INSTALL', 'ehss_lab')
 
 
 def test_every_ros_script_keeps_discovery_local() -> None:
     """A script under tools/ that starts ROS (rclpy.init or a node executable) sets the containment
-    variables itself, or is a CLI module that runs only under tools/ehss (which sources ehss-env.sh)."""
+    variables itself or through ``ehss_lab.runtime``, or is a CLI module that runs only under tools/ehss
+    (which sources ehss-env.sh)."""
     checked = []
-    for f in sorted((ROOT / 'tools').rglob('*.py')):
+    lab = ROOT / 'ros2_ws' / 'src' / 'ehss_lab' / 'ehss_lab'
+    for f in sorted((ROOT / 'tools').rglob('*.py')) + [lab / 'reproduce.py']:
         text = _read(f)
-        if not ROS_USE.search(text) or not any(w in text for w in ('rclpy', 'ros2_ws', 'INSTALL')):
+        if not ROS_USE.search(text) or not any(w in text for w in ROS_WORDS):
             continue
         rel = f.relative_to(ROOT)
-        sets_itself = 'ROS_AUTOMATIC_DISCOVERY_RANGE' in text
+        sets_itself = 'ROS_AUTOMATIC_DISCOVERY_RANGE' in text or 'apply_containment()' in text
         via_cli = rel.parts[:2] == ('tools', 'ehss_cli')
         assert sets_itself or via_cli, f'{rel} starts ROS without keeping discovery on localhost'
         checked.append(str(rel))
-    assert 'tools/soak.py' in checked and 'tools/ehss_cli/demo.py' in checked
+    must = {'tools/soak.py', 'tools/ehss_cli/demo.py', str(lab.relative_to(ROOT) / 'reproduce.py')}
+    assert must <= set(checked), must - set(checked)
     # tests: every subprocess goes through rosutil (ros_env) or inherits the os.environ conftest sets
     conftest = _read(ROOT / 'tests' / 'conftest.py')
-    assert 'os.environ.update(CONTAINMENT_ENV)' in conftest
+    assert 'runtime.apply_containment()' in conftest
 
 
 def test_test_run_environment_is_contained() -> None:
@@ -166,9 +179,20 @@ def test_started_node_environment_is_localhost_even_when_the_parent_asks_for_sub
         assert _environ(cli.pid)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'OFF'  # the parent really asked for OFF
         assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_LOCALHOST_ONLY'] == '1'
     finally:
-        cli.send_signal(2)
-        try:
-            cli.wait(20)
-        except subprocess.TimeoutExpired:
-            cli.kill()
-            cli.wait(5)
+        _end_group(cli)
+
+
+def _end_group(cli: subprocess.Popen) -> None:
+    """Ctrl-C to the launcher's whole process group (as a terminal sends it), then SIGKILL whatever is
+    left of the group: a replay node orphaned here once kept publishing into later tests' domain."""
+    import signal
+    try:
+        os.killpg(cli.pid, signal.SIGINT)
+        cli.wait(20)
+    except (subprocess.TimeoutExpired, ProcessLookupError):
+        pass
+    try:
+        os.killpg(cli.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    cli.wait(5)

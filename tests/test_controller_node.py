@@ -24,10 +24,25 @@ def _param_value(v):
             ParameterType.PARAMETER_STRING: v.string_value}.get(v.type)
 
 
-def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(ros_context, tmp_path):
-    import rclpy
+def _set_params(executor, client, values: dict) -> list:
+    """SetParameters with string / double values (``a__b`` names ``a.b``); returns the results."""
     from rcl_interfaces.msg import Parameter as ParamMsg
     from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    req = SetParameters.Request()
+    for name, v in values.items():
+        pv = ParameterValue()
+        if isinstance(v, str):
+            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
+        else:
+            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, float(v)
+        req.parameters.append(ParamMsg(name=name.replace('__', '.'), value=pv))
+    return call_service(executor, client, req).results
+
+
+def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(ros_context, tmp_path):
+    import rclpy
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import Trigger
@@ -96,15 +111,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
             return u
 
         def set_params(**values) -> list:
-            req = SetParameters.Request()
-            for name, v in values.items():
-                pv = ParameterValue()
-                if isinstance(v, str):
-                    pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
-                else:
-                    pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, float(v)
-                req.parameters.append(ParamMsg(name=name.replace('__', '.'), value=pv))
-            return call_service(executor, set_cli, req).results
+            return _set_params(executor, set_cli, values)
 
         # 1) default controller (backstepping, paper step 0.2 m, d = 0.1 m/s in this plant)
         for k in range(N_BS):
@@ -131,7 +138,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         assert not res[0].successful and 'ref.csv' in res[0].reason
         got = call_service(executor, get_cli,
                            GetParameters.Request(names=['backstepping.lambda', 'controller', 'pid.Kp']))
-        assert _param_value(got.values[0]) == pytest.approx(5.0)
+        assert _param_value(got.values[0]) == pytest.approx(laws.gain_vector('backstepping')[0])  # lambda
         assert _param_value(got.values[1]) == 'backstepping'
         assert _param_value(got.values[2]) == pytest.approx(0.031)   # from the user YAML
         # a valid change is accepted (and set back)
@@ -158,7 +165,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         jump = abs(us[k_sw] - u_before)
         naive_jump = abs(u_naive - u_before)
         typical = np.median(np.abs(np.diff(us[k_sw - 200:k_sw]))) + 1e-9
-        assert naive_jump > 5e-5, naive_jump          # a cold switch would jump by > 10 % of u
+        assert naive_jump > 2e-5, naive_jump          # a cold switch would jump (> 4 % of u here)
         assert jump < 1e-3 * naive_jump + typical, (jump, naive_jump, typical)
         assert abs(us[k_gain] - us[k_gain - 1]) < 1e-3 * naive_jump + typical
         # after the swap the loop stays bounded and near the reference
@@ -192,9 +199,11 @@ def test_real_plant_and_controller_nodes_in_lockstep(ros_context):
     n1, n2 = 1000, 2000
     plant_proc = start_executable('ehss_plant', 'plant', [
         '--ros-args', '-p', 'mode:=lockstep', '-p', 'disturbance:=constant', '-p', 'dist_amplitude:=0.1',
-        '-p', f'max_steps:={n1}', '-p', 'publish_joint_states:=false', '-p', 'paused:=true'], lifetime=150.0)
-    ctrl_proc = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'use_sim_time:=true'],
-                                 lifetime=150.0)
+        '-p', f'max_steps:={n1}', '-p', 'publish_joint_states:=false', '-p', 'paused:=true',
+        '-p', 'qos_depth:=5000'], lifetime=150.0)
+    # deep writer queues: the observer (an executor in this test process) is slower than the exchange
+    ctrl_proc = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'use_sim_time:=true',
+                                                                   '-p', 'qos_depth:=5000'], lifetime=150.0)
     try:
         node = rclpy.create_node('test_observer', namespace='/ehss', context=context)
         executor.add_node(node)

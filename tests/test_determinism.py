@@ -119,7 +119,7 @@ def _read(bag: Path) -> tuple[dict[str, list], dict[str, list]]:
 
 def _episode_part(msgs: list[dict]) -> list[dict]:
     """The messages from the last plant time 0 on: the episode after the tuner's last reset (the HIL
-    evaluator may first run a one-step priming exchange, which the recorder also sees)."""
+    evaluator's resets may let a state of the previous episode through to the recorder)."""
     starts = [i for i, m in enumerate(msgs) if _stamp(m) == (0, 0)]
     return msgs[starts[-1]:] if starts else []
 

@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from ehss_controller.closed_loop import paper_step_plant, simulate
+from ehss_controller.objective import metrics, objective
 from ehss_tuner.abc import ABC
 from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator, gain_matrix, reference_text, validate_gains
-from ehss_tuner.objective import metrics, objective
+
+
+@pytest.fixture(scope='module', autouse=True)
+def _stop_resource_tracker():
+    """The spawn pool (and Dask's worker processes) start multiprocessing's resource tracker, which would
+    otherwise live until the test run ends: stop it with the module (it restarts on demand)."""
+    yield
+    from multiprocessing import resource_tracker
+    resource_tracker._resource_tracker._stop()
+
 
 NAMES = ['lambda', 'gamma1']
 X = np.array([[13.5585, 1e-10], [9.0, 1e-8], [16.0, 1e-7]])
@@ -80,6 +90,6 @@ def test_reference_text():
 def test_pure_core_imports_without_rclpy():
     import subprocess
     import sys
-    code = ('import sys, ehss_tuner.abc, ehss_tuner.objective, ehss_tuner.evaluators; '
+    code = ('import sys, ehss_tuner.abc, ehss_controller.objective, ehss_tuner.evaluators; '
             'sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0

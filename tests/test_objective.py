@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehss_tuner.objective import METRIC_NAMES, metrics, objective, sample_indices
+from ehss_controller.objective import METRIC_NAMES, metrics, objective, sample_indices
 
 DT = 0.001
 

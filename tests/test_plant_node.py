@@ -205,6 +205,22 @@ def test_lockstep_exchange_matches_model_bit_for_bit(lockstep):
     assert js[-1].effort[0] == pytest.approx(1.5e-3 * last.load_pressure)
 
 
+def test_command_delay_ticks_applies_the_answer_to_k_at_tick_k_plus_delay(lockstep):
+    h, _, _ = lockstep
+    n, d = 120, 3
+    assert all(r.successful for r in h.set_params(command_delay_ticks=d))
+    try:
+        states = h.episode(n, _pd_law())
+    finally:
+        assert all(r.successful for r in h.set_params(command_delay_ticks=0))
+    assert [s.step for s in states] == list(range(n + 1))
+    held = {k: (h.sent[k - d] if k >= d else 0.0) for k in range(n)}   # ticks before the first answer: 0 A
+    X = _replay(PlantParams(**LOCKSTEP_SCENARIO), held, n, LOCKSTEP_SCENARIO['seed'])
+    assert all(s.true_position == X[s.step, 2] for s in states)
+    assert states[-1].current == h.sent[n - 1 - d] and states[-1].current_commanded == h.sent[n - 1]
+    assert not h.set_params(command_delay_ticks=-1)[0].successful
+
+
 def test_lockstep_same_seed_identical_and_offset_differs(lockstep):
     h, _, _ = lockstep
     n = 150
@@ -308,6 +324,34 @@ def test_services_step_set_get_and_wrong_state(lockstep):
     assert all(r.successful for r in h.set_params(paused=True))
 
 
+def test_step_requests_are_bounded_by_max_step_request(lockstep):
+    """steps: 100000000 (46 min of blocked services before), 2^64-1, default limit + 1: refused at once
+    with the limit and the way out in the reason, nothing integrated; the limit is a run-time parameter;
+    a request at the limit runs and the services answer right after it."""
+    h, _, _ = lockstep
+    assert all(r.successful for r in h.set_params(paused=True))
+    k0 = h.call('get_state').state.step
+    for steps in (100_000_000, 2**64 - 1, 600_001):
+        r = h.call('step', steps=steps, use_current=True, current=1e-3)
+        assert r.result.result == Result.RESULT_OPERATION_FAILED and r.step == k0, (steps, r.result)
+        assert f'steps {steps} exceeds max_step_request = 600000' in r.result.error_message
+        assert 'split it into several calls' in r.result.error_message
+    res = h.set_params(max_step_request=0)
+    assert not res[0].successful and 'max_step_request' in res[0].reason
+    assert all(r.successful for r in h.set_params(max_step_request=2000))
+    r = h.call('step', steps=2001, use_current=True, current=1e-3)
+    assert r.result.result == Result.RESULT_OPERATION_FAILED and 'max_step_request = 2000' in \
+        r.result.error_message and r.step == k0
+    t0 = time.monotonic()
+    r = h.call('step', steps=2000, use_current=True, current=0.0)
+    wall = time.monotonic() - t0
+    assert r.result.result == Result.RESULT_OK and r.step == k0 + 2000
+    assert h.call('get_state').state.step == k0 + 2000
+    assert all(r.successful for r in h.set_params(max_step_request=600_000))
+    print(f'\nstep service: 2000 steps in {wall:.3f} s ({1e6 * wall / 2000:.1f} us a step, call included; '
+          f'load {os.getloadavg()[0]:.2f})')
+
+
 def test_parameter_validation(lockstep):
     h, _, _ = lockstep
     res = h.set_params(Pr=4e7)  # above Ps: Pd would be negative
@@ -324,9 +368,9 @@ def test_parameter_validation(lockstep):
     assert not res[0].successful and res[0].reason
     res = h.set_params(mode='realtime')
     assert not res[0].successful
-    res = h.set_params(n_sub=4, noise_pressure=0.0)
+    res = h.set_params(max_substeps=64, noise_pressure=0.0)
     assert all(r.successful for r in res)
-    assert all(r.successful for r in h.set_params(n_sub=3, noise_pressure=1e4))
+    assert all(r.successful for r in h.set_params(max_substeps=96, noise_pressure=1e4))
 
 
 def test_shutdown_summary_lockstep(lockstep):
@@ -337,8 +381,10 @@ def test_shutdown_summary_lockstep(lockstep):
     out = proc.output()
     assert 'ehss_plant summary' in out
     s = json.loads(Path(summary).read_text())
-    assert s['mode'] == 'lockstep' and s['ticks'] >= 20 and s['bad_commands'] >= 3
-    assert s['lockstep_timeouts'] >= 2
+    # counters since the last reset (the episode), and totals since start (the earlier tests' episodes)
+    assert s['mode'] == 'lockstep' and s['ticks'] == 20 and s['bad_commands'] == 0 and s['resets'] >= 5
+    tot = s['totals']
+    assert tot['ticks'] > 20 and tot['bad_commands'] >= 3 and tot['lockstep_timeouts'] >= 2
 
 
 def test_realtime_watchdog_resume_and_summary(context, tmp_path):
@@ -354,29 +400,27 @@ def test_realtime_watchdog_resume_and_summary(context, tmp_path):
         # no command yet: the valve is held closed
         assert h.spin_until(lambda: len(h.states) > 50, 10.0)
         assert h.states[-1].valve_closed_by_watchdog and h.states[-1].current == 0.0
-        # commands flow: valve follows them
-        t_end = time.monotonic() + 0.5
-        k = 0
-        while time.monotonic() < t_end:
-            h.pub.publish(ValveCommand(step=h.states[-1].step if h.states else 0, current=1e-3))
-            h.executor.spin_once(timeout_sec=0.002)
-            k += 1
-        st = h.states[-1]
-        assert not st.valve_closed_by_watchdog and st.current == 1e-3 and st.current_commanded == 1e-3
+        # commands flow: valve follows them. Each state is answered as it arrives (as a controller does): a
+        # command built from an older state would be refused as stale, and a stall of this test process
+        # longer than the watchdog timeout closes the valve again, as it should
+        n0 = len(h.states)
+        h.law = lambda st: 1e-3
+        assert h.spin_until(lambda: any(not st.valve_closed_by_watchdog and st.current == 1e-3
+                                        and st.current_commanded == 1e-3 for st in h.states[n0:]), 5.0)
         # commands stop: after the timeout the valve closes and it is reported
+        h.law = None
         h.states.clear()
         assert h.spin_until(lambda: h.states and h.states[-1].valve_closed_by_watchdog, 3.0)
         assert h.spin_until(lambda: h.states[-1].current == 0.0, 1.0)
         assert h.spin_until(lambda: any(int(d['watchdog_trips']) >= 1 and d['_level'] == DiagnosticStatus.WARN
                                         for d in h.diags), 3.0)
         # resume cleanly
-        for _ in range(50):
-            h.pub.publish(ValveCommand(step=h.states[-1].step, current=-2e-3))
-            h.executor.spin_once(timeout_sec=0.002)
+        h.law = lambda st: -2e-3
         assert h.spin_until(lambda: not h.states[-1].valve_closed_by_watchdog
-                            and h.states[-1].current == -2e-3, 3.0)
+                            and h.states[-1].current == -2e-3, 5.0)
         # the watchdog timeout is a run-time parameter: 0 turns it off (last good command held) and back on
         assert all(r.successful for r in h.set_params(watchdog_timeout=0.0))
+        h.law = None
         h.spin_until(lambda: False, 0.3)  # no commands for 3 timeouts
         assert not h.states[-1].valve_closed_by_watchdog and h.states[-1].current == -2e-3
         assert all(r.successful for r in h.set_params(watchdog_timeout=0.1))
@@ -439,9 +483,9 @@ def test_in_process_composition_matches_model(ros_context):
     ctl.create_subscription(PlantState, 'plant_state', answer, QoSProfile(depth=10))
     t_end = time.monotonic() + 30.0
     def done() -> bool:
-        return (plant.k >= n and not plant._waiting) or time.monotonic() > t_end
+        return (plant.session.k >= n and not plant.session.waiting) or time.monotonic() > t_end
     plant.spin_lockstep_in(executor, context, should_stop=done)
-    assert plant.k == n and plant.get_parameter('paused').value  # paused itself at max_steps
+    assert plant.session.k == n and plant.get_parameter('paused').value  # paused itself at max_steps
     spin_until(executor, lambda: any(s.step == n for s in states), 5.0)
     assert [s.step for s in states] == list(range(n + 1))
     params = PlantParams(disturbance='sine', dist_amplitude=0.01)
@@ -449,4 +493,13 @@ def test_in_process_composition_matches_model(ros_context):
                     np.zeros(n))
     assert states[-1].true_position == X[n, 2] and states[-1].true_position > 0.01
     # the answer to the final step n arrives while paused: counted as stale, not integrated
-    assert spin_until(executor, lambda: plant.c['stale_commands'] >= 1, 5.0) and plant.k == n
+    assert spin_until(executor, lambda: plant.session.c['stale_commands'] >= 1, 5.0) and plant.session.k == n
+
+
+def test_docs_parameter_tables_are_the_spec_tables():
+    """docs/plant.md holds both parameter tables as ``TABLE.markdown()`` prints them."""
+    from ehss_common.params import ParamTable
+    from ehss_plant.param_specs import NODE_SPECS, PLANT_SPECS
+    text = (Path(__file__).resolve().parents[1] / 'docs' / 'plant.md').read_text()
+    assert ParamTable(PLANT_SPECS).markdown() in text, 'docs/plant.md: plant-model table is stale'
+    assert ParamTable(NODE_SPECS).markdown() in text, 'docs/plant.md: node table is stale'

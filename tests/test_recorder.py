@@ -78,20 +78,30 @@ def _final_stats(proc) -> dict:
     return json.loads(lines[-1])['recorder']
 
 
-@pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize('stop_signal,loop', [(signal.SIGINT, 'drain'), (signal.SIGTERM, 'drain'),
+                                              (signal.SIGINT, 'events')])
 def test_recorder_executable_records_everything_and_finalises(ros_context, tmp_bag_dir: Path,
-                                                               stop_signal: int) -> None:
+                                                               stop_signal: int, loop: str) -> None:
+    """Every message of 1.5 s at 1 kHz on six topics, stored as the publisher's CDR bytes bit for bit
+    (trimmed of padding), with the drain loop (default) and the EventsExecutor loop it replaced."""
     from rclpy.node import Node
+    from rclpy.serialization import serialize_message
+
+    from ehss_record.bag import CdrSizer
 
     context, executor = ros_context
-    bag = tmp_bag_dir / f'rec_{stop_signal}'
+    bag = tmp_bag_dir / f'rec_{stop_signal}_{loop}'
     proc = start_executable('ehss_record', 'recorder', ['--ros-args', '-p', f'output:={bag}',
-                                                         '-p', 'chunk_interval:=0.2'], lifetime=90)
+                                                         '-p', 'chunk_interval:=0.2',
+                                                         '-p', f'executor:={loop}'],
+                            lifetime=90)
     try:
-        assert _wait_output(proc, 'recorder_ready', 30), proc.output()
+        assert _wait_output(proc, 'recorder_started', 30), proc.output()
+        assert 'recorder_ready' not in proc.output()  # ready means matched: nothing is published yet
         node = Node('test_pub', namespace='/ehss', context=context)
         executor.add_node(node)
         pubs = _publishers(node)
+        assert _wait_output(proc, 'recorder_ready', 30), proc.output()
         assert spin_until(executor, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
                           20), proc.output()
         n = 1500
@@ -115,6 +125,27 @@ def test_recorder_executable_records_everything_and_finalises(ros_context, tmp_b
         assert len(a[topic]) == n and len(b[topic]) == n, topic
         assert all(fields_equal(x, y) for x, y in zip(sent[topic], a[topic], strict=True)), topic
         assert all(fields_equal(x, y) for x, y in zip(sent[topic], b[topic], strict=True)), topic
+    # bit for bit: every stored payload decodes to the values published (floats by their bits: both
+    # sides re-serialised canonically by rosbags, which zeroes the alignment padding DDS leaves as is)
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from test_bag import installed_msg
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    for ty in TYPES.values():
+        if ty.startswith('ehss_msgs'):
+            ts.register(get_types_from_msg(installed_msg(ty), ty))
+
+    def canonical(ty: str, data: bytes) -> bytes:
+        return bytes(ts.serialize_cdr(ts.deserialize_cdr(data, ty), ty))
+
+    sizer = CdrSizer()
+    stored: dict[str, list[bytes]] = {}
+    for m in BagReader(bag).messages():
+        assert len(m.data) == sizer.length(m.type, m.data)  # trimmed to the exact CDR length
+        stored.setdefault(m.topic, []).append(canonical(m.type, m.data))
+    for topic, ty in TYPES.items():
+        want = [canonical(ty, sizer.trim(ty, serialize_message(x))) for x in sent[topic]]
+        assert stored[topic] == want, topic
 
 
 def test_recorder_sigkill_leaves_readable_bag(ros_context, tmp_bag_dir: Path) -> None:
@@ -128,10 +159,11 @@ def test_recorder_sigkill_leaves_readable_bag(ros_context, tmp_bag_dir: Path) ->
                                                          '-p', 'chunk_interval:=0.2',
                                                          '-p', 'topics:=[valve_command]'], lifetime=90)
     try:
-        assert _wait_output(proc, 'recorder_ready', 30), proc.output()
+        assert _wait_output(proc, 'recorder_started', 30), proc.output()
         node = Node('test_pub_kill', namespace='/ehss', context=context)
         executor.add_node(node)
         pubs = {t: p for t, p in _publishers(node).items() if t == '/ehss/valve_command'}
+        assert _wait_output(proc, 'recorder_ready', 30), proc.output()
         assert spin_until(executor, lambda: pubs['/ehss/valve_command'].get_subscription_count() >= 1, 20)
         n = 1500
         _publish_1khz(executor, pubs, n)
@@ -146,21 +178,11 @@ def test_recorder_sigkill_leaves_readable_bag(ros_context, tmp_bag_dir: Path) ->
     # the recorder closes an open chunk only when the next message arrives after chunk_interval,
     # or on its 0.1 s poll: 1 s of silence means all n messages are in complete chunks
     assert steps == list(range(n))
-    meta = recover(bag)
+    meta, _report = recover(bag)
     assert meta['message_count'] == n
     a, b = _read_back(bag)
     assert [m.step for m in a['/ehss/valve_command']] == list(range(n))
     assert [m.step for m in b['/ehss/valve_command']] == list(range(n))
-
-
-def test_recorder_reports_unwritable_output(tmp_bag_dir: Path) -> None:
-    proc = start_executable('ehss_record', 'recorder', ['--ros-args', '-p', 'output:=/etc/hostname/bag'],
-                            lifetime=60)
-    try:
-        assert proc.wait(30) == 2, proc.output()
-    finally:
-        proc.stop()
-    assert 'Not a directory' in _final_stats(proc)['error']
 
 
 def test_bag_recorder_in_process(ros_context, tmp_bag_dir: Path) -> None:

@@ -174,9 +174,13 @@ def test_plant_killed_mid_episode_tuner_reports_and_carries_on(hil_rig, ros_cont
     print(f'\nplant killed mid-episode: {n_failed} episodes failed, tune ended with status {status}, '
           f'{res.evaluations} evaluations, best {res.best_objective:.6g}')
     assert status == 4 and res.result.result == 1, res.result.error_message  # SUCCEEDED: it carried on
-    assert n_failed >= 1 and ('timed out' in out or 'not available' in out)
+    # the rig failure is reported; its episode was handed back (and re-run once the plant answered again)
+    # or, with no rig left for it, scored +inf (then said as a failed episode)
+    assert 'rig /ehss' in out and ('stalled' in out or 'not available' in out), out[-3000:]
+    assert 'handed back' in out or n_failed >= 1
+    assert list(res.lost) and 'rig /ehss' in res.lost[0]
     assert math.isfinite(res.best_objective) and 9.0 <= res.best_gains[0] <= 16.0
-    assert [f.cycle for f in feedback] == [1, 2, 3]
+    assert [f.cycle for f in feedback if f.cycle_end] == [1, 2, 3]
     hist = json.loads(Path(res.history_file).read_text())
     assert hist['evaluations'] == res.evaluations
 

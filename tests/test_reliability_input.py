@@ -106,7 +106,7 @@ def test_bad_startup_parameters_refuse_to_start_with_a_reason(tmp_path: Path) ->
              ('ehss_tuner', 'tuner', 'gamma1:=abc', "parameter 'gamma1'"),
              ('ehss_tuner', 'tuner', 'episode_timeout:=-1.0', 'episode_timeout out of range'),
              ('ehss_record', 'recorder', 'chunk_size:=abc', "parameter 'chunk_size'"),
-             ('ehss_record', 'recorder', 'compression:=bogus', 'compression must be'),
+             ('ehss_record', 'recorder', 'compression:=bogus', "unknown compression 'bogus'"),
              ]
     procs = [(start_executable(pkg, exe, ['--ros-args', '-p', arg], lifetime=90), pkg, arg, why)
              for pkg, exe, arg, why in cases]
@@ -194,7 +194,13 @@ def test_controller_holds_on_non_finite_measurements(ros_context) -> None:
             f = dict(position=0.01 * k / 12, velocity=0.0, load_pressure=1e5)
             f.update(bad.get(k, {}))
             pub.publish(PlantState(step=k, time=k * 1e-3, **f))
-            assert spin_until(executor, lambda k=k: k in cmds, 20), ctl.output()
+            # the first state may cross before the controller's reader matched (loaded VM): send it again;
+            # a republished state is answered with the same command, the law not advanced
+            for _ in range(10 if k == 0 else 0):
+                if spin_until(executor, lambda: 0 in cmds, 2.0):
+                    break
+                pub.publish(PlantState(step=0, time=0.0, **f))
+            assert spin_until(executor, lambda k=k: k in cmds, 20), (k, ctl.output())
         spin_until(executor, lambda: 11 in est, 10)
     finally:
         ctl.stop()
@@ -243,7 +249,7 @@ def test_malformed_run_episode_and_tune_requests(rig, ros_context, tmp_path: Pat
         (dict(colony_size=2), 'colony_size'),
         (dict(log_scale=[True, False]), 'log_scale'),
         (dict(variant='pso'), 'variant'),
-        (dict(lower=[math.nan]), 'empty or inverted'),
+        (dict(lower=[math.nan]), 'bounds must be finite'),
         (dict(gain_names=[], lower=[], upper=[]), 'no gains'),
         (dict(upper=[1e12]), 'bounds of lambda'),
     ]
@@ -364,15 +370,15 @@ def bags(tmp_path_factory) -> dict[str, Path]:
 
 
 #: case -> (messages the reader yields or None for a BagError, truncated flag, tools/ehss resim and plot
-#: succeed?, replay executable exit code)
+#: succeed? (3: they do on what could be read, warn and exit 3), replay executable exit code)
 EXPECTED = {
     'good': (9001, False, True, 0),
-    'truncated': ('partial', True, True, 0),
+    'truncated': ('partial', True, 3, 3),  # replayed / re-simulated as far as read, said, exit 3
     'magic_only': (0, True, False, 2),
-    'empty_file': (0, True, False, 2),
+    'empty_file': (None, None, False, 2),  # "the file is empty (0 bytes)"
     'garbage': (None, None, False, 2),  # not MCAP (bad magic): said so, not read as an empty bag
     'no_mcap': (None, None, False, 2),
-    'bad_metadata': (None, None, False, 2),
+    'bad_metadata': (9001, False, True, 0),  # the MCAP file is read on its own; a note says why
     'wrong_profile': (None, None, False, 2),
     'other_topics': (10, False, False, 0),
     'missing': (None, None, False, 2),
@@ -420,22 +426,24 @@ def test_bad_bags_command_lines(bags: dict[str, Path], tmp_path: Path, capsys) -
             rc = main(argv)
             cap = capsys.readouterr()
             if usable:
-                assert rc == 0, (case, argv[0], cap.err)
+                assert rc == (3 if usable == 3 else 0), (case, argv[0], cap.err)
+                assert usable != 3 or 'WARNING' in cap.err, (case, argv[0], cap.err)
             else:
                 assert rc == 1 and cap.err.startswith(f'tools/ehss {argv[0]}: '), (case, argv[0], cap.err)
                 assert 'Traceback' not in cap.err
         assert (tmp_path / 'good.png').exists() or case != 'good'
         rc = main(['record', '--info', path])
         cap = capsys.readouterr()
-        assert rc in (0, 1) and 'Traceback' not in cap.err, (case, rc)
+        assert rc in (0, 1, 3) and 'Traceback' not in cap.err, (case, rc)
         if case == 'truncated':
-            assert rc == 0 and 'truncated' in cap.out
+            assert rc == 3 and 'truncated' in cap.err
 
 
 @pytest.mark.ros
 def test_bad_bags_replay_executable(bags: dict[str, Path]) -> None:
     """The replay node (what `tools/ehss replay` runs) on every case, all started together: a bag it
-    cannot read exits 2 with the reason in its JSON line; a readable one is replayed and exits 0."""
+    cannot read exits 2 with one line `ehss_replay: <reason>` (no summary); a readable one is replayed and
+    exits 0 (3 when damaged, with `bag_warning` in its JSON lines)."""
     procs = {case: start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={bags[case]}',
                                                               '-p', 'rate:=100.0'], lifetime=120)
              for case in EXPECTED}
@@ -446,9 +454,10 @@ def test_bad_bags_replay_executable(bags: dict[str, Path]) -> None:
         out = proc.output()
         assert rc == EXPECTED[case][3], (case, rc, out[-1500:])
         lines = [json.loads(ln)['replay'] for ln in out.splitlines() if ln.startswith('{"replay":')]
-        assert lines, (case, out[-1500:])
+        assert 'Traceback' not in out, (case, out[-1500:])
         if rc == 2:
-            assert lines[-1]['error'], case
+            reasons = [ln for ln in out.splitlines() if ln.startswith('ehss_replay: ')]
+            assert len(reasons) == 1 and not lines, (case, out[-1500:])
         else:
-            assert sum(lines[-1]['published'].values()) > 0 and 'Traceback' not in out, case
+            assert lines and sum(lines[-1]['published'].values()) > 0, (case, out[-1500:])
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'

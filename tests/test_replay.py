@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_bag import make_message
 
-from ehss_record.bag import BagWriter, CdrSizer, message_class
+from ehss_record.bag import BagWriter, CdrSizer, QosSpec, message_class
 from ehss_record.replay_node import schedule
 from rosutil import spin_until, start_executable
 
@@ -31,8 +31,9 @@ def _bag(path: Path, n: int, spacing_ms) -> list[tuple[str, int, bytes]]:
     returns (topic, log time, stored bytes) as an independent read of the file gives them."""
     from mcap.reader import make_reader
 
-    topics = {PS: ('ehss_msgs/msg/PlantState', None), VC: ('ehss_msgs/msg/ValveCommand', None),
-              REF: ('ehss_msgs/msg/Reference', None)}
+    lab = QosSpec(depth=1000)  # what the recorder stores for the lab's publishers (lab_qos)
+    topics = {PS: ('ehss_msgs/msg/PlantState', lab), VC: ('ehss_msgs/msg/ValveCommand', lab),
+              REF: ('ehss_msgs/msg/Reference', lab)}
     out = []
     t = 1_700_000_000_000_000_000
     with BagWriter(path, topics) as bag:
@@ -49,28 +50,35 @@ def _bag(path: Path, n: int, spacing_ms) -> list[tuple[str, int, bytes]]:
 
 
 def _subscribe(node, topics: list[str], got: list) -> list:
+    """Raw subscriptions appending (topic, bytes, the publisher's source timestamp, arrival time) to
+    ``got``; both times in ns of the system clock (the source timestamp from the MessageInfo)."""
     from rclpy.qos import QoSProfile
 
     subs = []
     for topic in topics:
         ty = {PS: 'ehss_msgs/msg/PlantState', VC: 'ehss_msgs/msg/ValveCommand',
               REF: 'ehss_msgs/msg/Reference', '/clock': 'rosgraph_msgs/msg/Clock'}[topic]
-        subs.append(node.create_subscription(
-            message_class(ty), topic, lambda data, topic=topic: got.append((topic, bytes(data),
-                                                                            time.perf_counter())),
-            QoSProfile(depth=1000), raw=True))
+
+        def cb(data, info, topic=topic):
+            got.append((topic, bytes(data), info['source_timestamp'], time.time_ns()))
+        subs.append(node.create_subscription(message_class(ty), topic, cb, QoSProfile(depth=1000), raw=True))
     return subs
 
 
 @pytest.mark.ros
 def test_replay_reproduces_order_and_timing(ros_context, tmp_bag_dir: Path) -> None:
+    """What a replay guarantees, checked exactly: every topic's messages arrive complete, bit for bit and
+    in recorded order, none before it was published; the publications, ordered by the publisher's own
+    source timestamps, are the bag's global log-time order, at the bag's spacing / rate. Not asserted:
+    the order in which one subscriber's executor hands over messages of different topics (each topic is
+    its own DDS reader; no executor promises an order across them)."""
     from rclpy.node import Node
 
     context, executor = ros_context
     bag = tmp_bag_dir / 'timed'
     n = 240
     recorded = _bag(bag, n, lambda k: 10 + 20 * (k % 2))  # 10 / 30 ms spacing, ~4.8 s of log
-    expected = [(t, d) for t, _ts, d in recorded if t != REF]  # the filter drops reference
+    kept = [(t, ts, d) for t, ts, d in recorded if t != REF]  # the filter drops reference
     node = Node('replay_listener', namespace='/ehss', context=context)
     executor.add_node(node)
     got: list = []
@@ -80,26 +88,38 @@ def test_replay_reproduces_order_and_timing(ros_context, tmp_bag_dir: Path) -> N
         '--ros-args', '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', f'topics:=[{PS},{VC}]',
         '-p', 'wait_for_subscribers:=1', '-p', 'wait_timeout:=20.0'], lifetime=90)
     try:
-        assert spin_until(executor, lambda: len(got) >= len(expected) or proc.poll() is not None, 60)
-        spin_until(executor, lambda: len(got) >= len(expected), 5)
+        assert spin_until(executor, lambda: len(got) >= len(kept) or proc.poll() is not None, 60)
+        spin_until(executor, lambda: len(got) >= len(kept), 5)
         assert proc.wait(20) == 0, proc.output()
     finally:
         proc.stop()
-    # DDS pads received payloads to 4 bytes: trimmed, they are the stored bytes, in the stored order
-    sizer = CdrSizer()
-    types = {PS: 'ehss_msgs/msg/PlantState', VC: 'ehss_msgs/msg/ValveCommand'}
-    assert [(t, sizer.trim(types[t], d)) for t, d, _ in got] == expected
     summary = json.loads([ln for ln in proc.output().splitlines() if ln.startswith('{"replay":')][-1])
     assert summary['replay']['published'] == {PS: n // 3, VC: n // 3}
-    # timing: arrival offsets against the recorded offsets / rate
-    log_t = np.array([ts for t, ts, _ in recorded if t != REF], dtype=np.int64)
-    target = (log_t - log_t[0]) * 1e-9 / rate
-    arrival = np.array([a for _, _, a in got]) - got[0][2]
-    err = np.abs(arrival - target)
-    # medians: robust to the multi-ms stalls of a loaded 2-vCPU machine, yet a replay that ignored
-    # the rate (2x too slow) or the spacing (everything at once) misses by seconds
-    assert np.median(err) < 0.05, (np.median(err), summary)
-    assert 0.8 * target[-1] < arrival[-1] < 1.5 * target[-1]
+    # DDS pads received payloads to 4 bytes: trimmed, they are the stored bytes
+    sizer = CdrSizer()
+    types = {PS: 'ehss_msgs/msg/PlantState', VC: 'ehss_msgs/msg/ValveCommand'}
+    received = [(t, sizer.trim(types[t], d), src, arr) for t, d, src, arr in got]
+    assert len(received) == len(kept) and not any(t == REF for t, *_ in received)
+    for topic in types:  # per topic: complete, in order, bit for bit, none before its publication
+        mine = [r for r in received if r[0] == topic]
+        assert [d for _, d, _, _ in mine] == [d for t, _ts, d in kept if t == topic], topic
+        assert all(arr >= src for _, _, src, arr in mine), topic
+        assert [src for _, _, src, _ in mine] == sorted(src for _, _, src, _ in mine), topic
+    # globally: the publisher's source timestamps order the publications as the bag's log times do
+    by_source = sorted(received, key=lambda r: r[2])
+    assert len({r[2] for r in received}) == len(received)  # one distinct stamp per publication
+    assert [(t, d) for t, d, _, _ in by_source] == [(t, d) for t, _ts, d in kept]
+    # ... at the bag's spacing / rate. Medians: robust to the multi-ms stalls of a loaded 2-vCPU machine,
+    # yet a replay that ignored the rate (2x too slow) or the spacing (everything at once) misses by seconds
+    src = np.array([r[2] for r in by_source], dtype=np.int64)
+    log = np.array([ts for _t, ts, _d in kept], dtype=np.int64)
+    offset_error = np.abs((src - src[0]) * 1e-9 - (log - log[0]) * 1e-9 / rate)
+    assert np.median(offset_error) < 0.02, (np.median(offset_error), summary)
+    span, want = (src[-1] - src[0]) * 1e-9, (log[-1] - log[0]) * 1e-9 / rate
+    assert 0.9 * want < span < 1.2 * want, (span, want)
+    # the receiver got them at that pace: its delay after publication is typically small
+    delay = np.array([arr - s for _, _, s, arr in received]) * 1e-9
+    assert np.median(delay) < 0.1, (np.median(delay), summary)
 
 
 @pytest.mark.ros
@@ -120,17 +140,17 @@ def test_replay_loops_and_publishes_clock_from_the_log(ros_context, tmp_bag_dir:
         '--ros-args', '-p', f'bag:={bag}', '-p', 'loop:=true', '-p', 'clock_rate:=100.0',
         '-p', 'wait_for_subscribers:=1'], lifetime=90)
     try:
-        assert spin_until(executor, lambda: sum(t == VC for t, _, _ in got) >= 30, 60), proc.output()
+        assert spin_until(executor, lambda: sum(t == VC for t, *_ in got) >= 30, 60), proc.output()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(20) == 0, proc.output()
     finally:
         proc.stop()
     summary = json.loads([ln for ln in proc.output().splitlines() if ln.startswith('{"replay":')][-1])
     assert summary['replay']['loops'] >= 2
-    vc = [CdrSizer().trim('ehss_msgs/msg/ValveCommand', d) for t, d, _ in got if t == VC]
+    vc = [CdrSizer().trim('ehss_msgs/msg/ValveCommand', d) for t, d, *_ in got if t == VC]
     one_loop = [d for t, _ts, d in recorded if t == VC]
     assert vc[:len(one_loop)] == one_loop and vc[len(one_loop):2 * len(one_loop)] == one_loop
-    clocks = [deserialize_message(d, Clock).clock for t, d, _ in got if t == '/clock']
+    clocks = [deserialize_message(d, Clock).clock for t, d, *_ in got if t == '/clock']
     ns = [c.sec * 1_000_000_000 + c.nanosec for c in clocks]
     assert len(ns) >= 20
     assert all(t_first <= v <= t_last for v in ns)
@@ -166,7 +186,7 @@ def test_resim_of_a_lockstep_bag_is_exact_and_detects_a_wrong_model(tmp_bag_dir:
     from ehss_record.resim import PLANT_PARAMS_KEY, resimulate
 
     params = PlantParams(disturbance='random', dist_amplitude=0.01, dist_freq=50.0, seed=11,
-                         current_limit=0.008)
+                         rated_current=0.008)
     custom = {PLANT_PARAMS_KEY: json.dumps({k: (list(v) if isinstance(v, tuple) else v)
                                             for k, v in params.to_dict().items()})}
     _model_bag(tmp_bag_dir / 'ls', params, 2000, custom)
@@ -229,10 +249,15 @@ def test_demo_lockstep_runs_the_real_nodes_and_resimulates_exactly(tmp_bag_dir: 
 
 @pytest.mark.ros
 def test_demo_realtime_reports_loop_timing_and_resimulates_with_applied_commands(tmp_bag_dir: Path) -> None:
-    """`tools/ehss demo` in realtime (1 s here): the summary carries the plant's loop figures, and the
-    bag re-simulates exactly when fed the currents the plant applied (what differs with the
-    controller's commands is command timing only)."""
+    """`tools/ehss demo` in realtime (1 s here): the summary carries the plant's loop figures, its score
+    covers exactly the steps the controller answered (from an independent read of the bag: on a loaded
+    2-vCPU machine a realtime controller may fall behind and stop answering before the plant's last
+    step, which the demo reports rather than hides), and the bag re-simulates exactly when fed the
+    currents the plant applied (what differs with the controller's commands is command timing only)."""
+    from rosbags.highlevel import AnyReader
+
     from ehss_record.resim import resimulate
+    from ehss_record.steps import last_episode
     from rosutil import ROOT, start_python
 
     out = tmp_bag_dir / 'rt'
@@ -245,8 +270,21 @@ def test_demo_realtime_reports_loop_timing_and_resimulates_with_applied_commands
     text = proc.output()
     assert 'plant loop' in text and 'period error p50' in text and 'late commands' in text, text
     summary = json.loads((out / 'summary.json').read_text())
-    assert summary['mode'] == 'realtime' and summary['score']['steps'] == 1001
     assert summary['plant']['mode'] == 'realtime' and summary['plant']['ticks'] >= 1000
+    steps: dict[str, list[int]] = {'/ehss/plant_state': [], '/ehss/valve_command': []}
+    with AnyReader([out / 'bag']) as reader:
+        conns = [c for c in reader.connections if c.topic in steps]
+        for conn, _t, raw in reader.messages(connections=conns):
+            steps[conn.topic].append(reader.deserialize(raw, conn.msgtype).step)
+    ps, vc = (np.asarray(steps[t]) for t in ('/ehss/plant_state', '/ehss/valve_command'))
+    ps, vc = ps[last_episode(ps):], vc[last_episode(vc):]  # after the demo's reset
+    assert ps.max() >= 1000  # the plant ran the whole second
+    answered = np.intersect1d(ps, vc)
+    assert answered.size > 0
+    assert summary['mode'] == 'realtime'
+    # the score: from the first to the last answered step, at most the demo's 1 s (1001 steps at 1 kHz)
+    first, last = int(answered.min()), int(answered.max())
+    assert summary['score']['steps'] == min(last, first + 1000) - first + 1, (summary['score'], text)
     res = resimulate(out / 'bag', command_source='applied')
     assert res.exact and res.steps >= 1000, res.table()
 
@@ -297,8 +335,9 @@ def test_record_info_and_recover_command_lines(tmp_bag_dir: Path, capsys) -> Non
     f = bag / 'i_0.mcap'
     data = f.read_bytes()
     f.write_bytes(data[:len(data) * 6 // 10])
-    assert main(['record', '--info', str(bag)]) == 0
-    assert 'truncated' in capsys.readouterr().out
+    assert main(['record', '--info', str(bag)]) == 3  # a damaged or cut bag: exit 3 and a warning
+    err = capsys.readouterr().err
+    assert 'truncated' in err and 'corrupt' not in err and f'{n} messages' not in err
     assert main(['record', '--recover', str(bag)]) == 0
     kept = read_metadata(bag)['message_count']
     assert n // 3 < kept < n

@@ -68,7 +68,7 @@ def _tune(executor, action, goal, timeout=180, cancel_after_feedback=False):
     assert spin_until(executor, rf.done, timeout)
     res = rf.result().result
     # feedback of the last cycle may arrive after the result: wait for one message per finished cycle
-    spin_until(executor, lambda: len(feedback) >= res.cycles, 10.0)
+    spin_until(executor, lambda: sum(f.cycle_end for f in feedback) >= res.cycles, 10.0)
     return rf.result().status, res, feedback
 
 
@@ -132,7 +132,7 @@ def test_bad_requests_are_refused_and_change_nothing(rig, ros_context, tmp_path)
                 colony_size=6, max_cycles=2, seed=0, evaluator='hil', output_dir=str(tmp_path / 'bad'))
     for change, msg in [(dict(lower=[16.0], upper=[9.0]), 'empty or inverted'),
                         (dict(lower=[9.0], upper=[9.0]), 'empty or inverted'),
-                        (dict(max_cycles=0), 'zero budget'),
+                        (dict(max_cycles=0), 'max_cycles must be >= 1'),
                         (dict(gain_names=['nope']), 'unknown gain'),
                         (dict(duration=-1.0), 'duration'),
                         (dict(lower=[9.0, 1.0]), 'bounds')]:
@@ -158,7 +158,8 @@ def test_tune_over_hil_with_feedback_writes_loadable_params(rig, ros_context, tm
     status, res, fb = _tune(executor, action, goal)
     assert status == 4 and res.result.result == 1, res.result.error_message  # SUCCEEDED
     assert res.cycles == 2 and 0 < res.evaluations <= 2 * (2 * 2 + 1) + 2
-    assert [f.cycle for f in fb] == [1, 2]
+    ends = [f for f in fb if f.cycle_end]  # one message closes each cycle; the others are progress
+    assert [f.cycle for f in ends] == [1, 2]
     assert fb[-1].best_objective == res.best_objective and list(fb[-1].best_gains) == list(res.best_gains)
     assert all(f.evaluations <= res.evaluations for f in fb)
     assert 9.0 <= res.best_gains[0] <= 16.0 and 1e-10 <= res.best_gains[1] <= 1e-7
@@ -192,7 +193,7 @@ def test_tune_on_model_confirms_with_hil_and_cancel_works(rig, ros_context, tmp_
                      seed=1, evaluator='model', variant='gabc', output_dir=str(tmp_path / 'model_run'))
     status, res, fb = _tune(executor, action, goal)
     assert status == 4 and res.result.result == 1, res.result.error_message
-    assert [f.cycle for f in fb] == [1, 2, 3]
+    assert [f.cycle for f in fb if f.cycle_end] == [1, 2, 3] and all(f.cycle_end for f in fb)  # model
     assert res.confirmed_objective == pytest.approx(res.best_objective, rel=1e-9)  # HIL == model
     assert os.path.isdir(res.record_path) and (Path(res.record_path) / 'metadata.yaml').exists()
     # a long run cancelled after its first cycle ends promptly as CANCELED, with its best so far

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 import warnings
@@ -27,6 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'ros2_ws' / 'src' / 'ehss_tuner'))
 
+from ehss_lab import runtime  # noqa: E402
 from ehss_tuner.abc import ABC  # noqa: E402
 
 DIM = 10
@@ -153,19 +152,6 @@ PEERS = {
 }
 
 
-def machine() -> dict:
-    cpu = ''
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {'node': platform.node(), 'cpu': cpu, 'cpus': os.cpu_count(), 'python': platform.python_version(),
-            'numpy': np.__version__, 'platform': platform.platform()}
-
-
 def versions() -> dict:
     out = {}
     for mod in ('mealpy', 'niapy', 'beecolpy', 'scipy'):
@@ -176,18 +162,8 @@ def versions() -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--quick', action='store_true', help='3 seeds instead of 10')
-    ap.add_argument('--seeds', type=int, default=None)
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'abc.json'))
-    args = ap.parse_args(argv)
-    seeds = args.seeds or (3 if args.quick else 10)
-    budgets = (5000, 50000)
-    warnings.filterwarnings('ignore')
-    import logging
-    logging.disable(logging.WARNING)
-
+def _check_peers() -> dict[str, str]:
+    """Each peer run once (jit warm-up of ours too): '' when it works, else why not."""
     run_ours(OURS[PROJECT], FUNCS['rastrigin10'][0], 5.12, 200, 0)  # jit warm-up (numba cache)
     peers_ok = {}
     for name, fn in PEERS.items():
@@ -197,11 +173,12 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:
             peers_ok[name] = f'{type(exc).__name__}: {exc}'
             print(f'peer {name} unavailable: {peers_ok[name]}')
+    return peers_ok
 
-    runners = {k: (lambda fn, b, n, s, cfg=cfg: run_ours(cfg, fn, b, n, s)) for k, cfg in OURS.items()}
-    runners.update({k: v for k, v in PEERS.items() if not peers_ok[k]})
+
+def _measure(runners: dict, budgets, seeds: int) -> list[dict]:
+    """One row per (function, budget, optimiser): median best within the budget and overhead."""
     rows = []
-    t0 = time.perf_counter()
     for fname, (fn, bound) in FUNCS.items():
         for budget in budgets:
             for oname, runner in runners.items():
@@ -219,8 +196,15 @@ def main(argv: list[str] | None = None) -> int:
                              'evaluations': int(np.median(evals)), 'repeats': seeds})
                 print(f'{fname:13s} {budget:6d} {oname:20s} median best {np.median(best):11.4g}   '
                       f'overhead {np.median(over):8.2f} us/eval', flush=True)
-    elapsed = time.perf_counter() - t0
+    return rows
 
+
+def _within(v: float, target: float) -> bool:
+    return bool(v <= target if target > 0 else v <= 1e-12)
+
+
+def _quality(rows: list[dict], runners: dict, budgets, seeds: int) -> tuple[list[dict], list[dict]]:
+    """Figures (project vs best peer) and target checks of the median best values."""
     figures, checks = [], []
     print()
     print(f'{"function":13s} {"budget":>6s} ' + ' '.join(f'{k[:18]:>18s}' for k in runners))
@@ -232,35 +216,60 @@ def main(argv: list[str] | None = None) -> int:
             peer_vals = {k: sel[k]['median_best'] for k in PEERS if k in sel}
             best_peer = min(peer_vals, key=peer_vals.get) if peer_vals else None
             base = peer_vals[best_peer] if best_peer else float('nan')
+            target = TARGETS[(fname, budget)]
             figures.append({'figure': f'{fname} median best @ {budget} evals', 'project': proj,
                             'baseline': base, 'baseline_name': best_peer,
-                            'ratio': proj / base if base else None, 'repeats': seeds,
-                            'target': TARGETS[(fname, budget)]})
-            target = TARGETS[(fname, budget)]
-            ok = proj <= target if target > 0 else proj <= 1e-12
-            checks.append({'check': f'{fname}@{budget} <= {target}', 'value': proj, 'pass': bool(ok)})
+                            'ratio': proj / base if base else None, 'repeats': seeds, 'target': target})
+            checks.append({'check': f'{fname}@{budget} <= {target}', 'value': proj,
+                           'pass': _within(proj, target)})
             if budget == 5000:
                 checks.append({'check': f'{fname}@5000 better than every peer', 'value': proj,
                                'pass': bool(all(proj < v for v in peer_vals.values()))})
-            for k in OURS:
-                v = sel[k]['median_best']
-                checks.append({'check': f'[{k}] {fname}@{budget} <= {target}', 'value': v,
-                               'pass': bool(v <= target if target > 0 else v <= 1e-12)})
-    over_proj = float(np.median([r['median_overhead_us_per_eval'] for r in rows
-                                 if r['optimizer'] == PROJECT]))
-    peer_over = {k: float(np.median([r['median_overhead_us_per_eval'] for r in rows if r['optimizer'] == k]))
-                 for k in PEERS if k in runners}
+            checks += [{'check': f'[{k}] {fname}@{budget} <= {target}', 'value': sel[k]['median_best'],
+                        'pass': _within(sel[k]['median_best'], target)} for k in OURS]
+    return figures, checks
+
+
+def _overhead(rows: list[dict], runners: dict, seeds: int) -> tuple[dict, dict]:
+    """The overhead figure (project vs the fastest peer) and its check."""
+    def med(k: str) -> float:
+        return float(np.median([r['median_overhead_us_per_eval'] for r in rows if r['optimizer'] == k]))
+    over_proj = med(PROJECT)
+    peer_over = {k: med(k) for k in PEERS if k in runners}
     fastest = min(peer_over, key=peer_over.get) if peer_over else None
-    figures.append({'figure': 'optimiser overhead per evaluation [us]', 'project': over_proj,
-                    'baseline': peer_over.get(fastest), 'baseline_name': fastest,
-                    'ratio': over_proj / peer_over[fastest] if fastest else None, 'repeats': seeds,
-                    'target': OVERHEAD_TARGET_US})
-    checks.append({'check': f'overhead < {OVERHEAD_TARGET_US} us/eval', 'value': over_proj,
-                   'pass': over_proj < OVERHEAD_TARGET_US})
+    fig = {'figure': 'optimiser overhead per evaluation [us]', 'project': over_proj,
+           'baseline': peer_over.get(fastest), 'baseline_name': fastest,
+           'ratio': over_proj / peer_over[fastest] if fastest else None, 'repeats': seeds,
+           'target': OVERHEAD_TARGET_US}
+    check = {'check': f'overhead < {OVERHEAD_TARGET_US} us/eval', 'value': over_proj,
+             'pass': over_proj < OVERHEAD_TARGET_US}
     print()
-    print('overhead us/eval (median): ' + ', '.join(
-        f'{k}: {np.median([r["median_overhead_us_per_eval"] for r in rows if r["optimizer"] == k]):.2f}'
-        for k in runners))
+    print('overhead us/eval (median): ' + ', '.join(f'{k}: {med(k):.2f}' for k in runners))
+    return fig, check
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='3 seeds instead of 10')
+    ap.add_argument('--seeds', type=int, default=None, help='seeds (repeats) per optimiser and budget')
+    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'abc.json'), help='result file')
+    args = ap.parse_args(argv)
+    seeds = args.seeds or (3 if args.quick else 10)
+    budgets = (5000, 50000)
+    warnings.filterwarnings('ignore')
+    import logging
+    logging.disable(logging.WARNING)
+
+    peers_ok = _check_peers()
+    runners = {k: (lambda fn, b, n, s, cfg=cfg: run_ours(cfg, fn, b, n, s)) for k, cfg in OURS.items()}
+    runners.update({k: v for k, v in PEERS.items() if not peers_ok[k]})
+    t0 = time.perf_counter()
+    rows = _measure(runners, budgets, seeds)
+    elapsed = time.perf_counter() - t0
+    figures, checks = _quality(rows, runners, budgets, seeds)
+    fig, check = _overhead(rows, runners, seeds)
+    figures.append(fig)
+    checks.append(check)
     print()
     for c in checks:
         print(f'  [{"PASS" if c["pass"] else "FAIL"}] {c["check"]}: {c["value"]:.4g}')
@@ -271,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps({
         'name': 'abc', 'project_config': PROJECT, 'configs': OURS,
         'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
-        'machine': machine(), 'peer_versions': versions(),
+        'machine': runtime.machine(), 'peer_versions': versions(),
         'peers_unavailable': {k: v for k, v in peers_ok.items() if v},
         'bounds': {'rastrigin10': [-5.12, 5.12], 'rosenbrock10': [-30.0, 30.0]},
         'repeats': seeds, 'figures': figures, 'checks': checks, 'rows': rows, 'elapsed_s': elapsed,

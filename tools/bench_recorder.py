@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
 """Benchmark: the ehss recorder against a raw rclpy subscriber, over DDS between processes.
 
-A publisher (this process) sends the six lab topics (plant_state, valve_command, reference,
-controller_state, joint_states, /clock) once per step on an absolute-deadline grid at several step
-rates (1 kHz = the plant's rate = 6,000 messages/s). The receiver is either the installed recorder
-executable (subscribe raw, trim, write a zstd-chunked MCAP) or the baseline: a process with raw
-subscriptions that only counts. Per rate: messages received / recorded, lost (DDS message-lost
-events + step gaps), and the receiver's CPU per message [us] from psutil; the project figure is the
-recorder's CPU per message, the baseline the raw subscriber's, measured in the same run.
+A publisher (this process) sends the lab's five 1 kHz topics (plant_state, valve_command, reference,
+controller_state, joint_states) once per step on an absolute-deadline grid (1 kHz = the plant's rate =
+5,000 messages/s; --rates for others). The receivers, each run in turn in the same run: the installed
+recorder with its default drain loop (``executor:=drain``: wakes every 20 ms, takes every queued
+message), the same recorder with the EventsExecutor loop it had before (``executor:=events``, a wake-up
+per message), and the baseline: a process with raw subscriptions on an EventsExecutor that only counts.
+Per receiver: messages recorded / sent, lost (step gaps), CPU per message [us] and CPU % of one core
+over the publishing time (psutil); ratios to the baseline. Target: the recorder <= 15 % of a core.
 
-    tools/bench_recorder.py            # 3 repeats, rates 500 / 1000 / 2000 steps/s, 4 s each
+    tools/bench_recorder.py            # 3 repeats, 1000 steps/s, 4 s each
     tools/bench_recorder.py --quick    # 1 repeat, 2 s each
 Writes bench/results/recorder.json.
 """
@@ -19,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import signal
 import subprocess
@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 import psutil
 
+from ehss_lab import runtime
+
 ROOT = Path(__file__).resolve().parents[1]
 INSTALL = ROOT / 'ros2_ws' / 'install'
 TOPICS = {
@@ -39,8 +41,8 @@ TOPICS = {
     '/ehss/reference': 'ehss_msgs/msg/Reference',
     '/ehss/controller_state': 'ehss_msgs/msg/ControllerState',
     '/ehss/joint_states': 'sensor_msgs/msg/JointState',
-    '/clock': 'rosgraph_msgs/msg/Clock',
 }
+KINDS = ('baseline', 'recorder', 'recorder_events')
 
 BASELINE = r'''
 import sys, time, json, importlib
@@ -88,15 +90,15 @@ def _messages():
         return {'/ehss/plant_state': PlantState(step=k, position=0.1),
                 '/ehss/valve_command': ValveCommand(step=k, current=0.001),
                 '/ehss/reference': Reference(step=k, r=0.2, profile='step'),
-                '/ehss/controller_state': cs, '/ehss/joint_states': js, '/clock': c}
+                '/ehss/controller_state': cs, '/ehss/joint_states': js, '/clock': c}  # /clock: --clock
     return make
 
 
 def _start(kind: str, env: dict, bag: Path, log: Path, name: str) -> subprocess.Popen:
-    if kind == 'recorder':
+    if kind.startswith('recorder'):
         argv = [str(INSTALL / 'ehss_record' / 'lib' / 'ehss_record' / 'recorder'), '--ros-args',
                 '-r', f'__node:={name}', '-p', f'output:={bag}', '-p', "plant_node:=''",
-                '-p', f'executor:={os.environ.get("EHSS_RECORDER_EXECUTOR", "events")}']
+                '-p', f'executor:={"events" if kind == "recorder_events" else "drain"}']
     else:
         argv = [sys.executable, '-c', BASELINE, json.dumps(TOPICS), name]
     return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,  # noqa: SIM115
@@ -151,7 +153,7 @@ def one(kind: str, rate: float, seconds: float, env: dict, tmp: Path, node, exec
             proc.wait()
     text = log.read_text(errors='replace')
     sent = n * len(TOPICS)
-    if kind == 'recorder':
+    if kind.startswith('recorder'):
         line = [ln for ln in text.splitlines() if ln.startswith('{"recorder":')][-1]
         st = json.loads(line)['recorder']
         got = st['messages']
@@ -168,18 +170,20 @@ def one(kind: str, rate: float, seconds: float, env: dict, tmp: Path, node, exec
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--quick', action='store_true')
+    ap.add_argument('--quick', action='store_true', help='1 repeat of 2 s')
+    ap.add_argument('--rates', type=float, nargs='+', default=[1000.0], help='steps/s (default 1000)')
     args = ap.parse_args()
     repeats, seconds = (1, 2.0) if args.quick else (3, 4.0)
-    rates = [500.0, 1000.0, 2000.0]
+    rates = args.rates
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    env = dict(os.environ)
-    env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_LOCALHOST_ONLY': '1',
-                'PYTHONUNBUFFERED': '1'})
-    os.environ.update(env)
+    runtime.apply_containment()
+    domain = runtime.use_run_domain()  # held until this process exits
+    print(f'ROS_DOMAIN_ID {domain.domain_id} ({domain.source})', flush=True)
+    load_start = os.getloadavg()
+    env = runtime.ros_env()
     tmp = Path(tempfile.mkdtemp(prefix='ehss-bench-recorder-'))
     rclpy.init()
     node = Node('bench_pub', namespace='/ehss')
@@ -189,35 +193,41 @@ def main() -> int:
     results = []
     try:
         for rate in rates:
-            runs = {'recorder': [], 'baseline': []}
+            runs: dict[str, list] = {k: [] for k in KINDS}
             for _ in range(repeats):
-                for kind in ('baseline', 'recorder'):
+                for kind in KINDS:
                     runs[kind].append(one(kind, rate, seconds, env, tmp, node, executor, make))
             med = {k: {f: float(np.median([r[f] for r in v])) for f in v[0]} for k, v in runs.items()}
+            base = max(med['baseline']['cpu_us_per_msg'], 1e-9)
             results.append({'steps_per_s': rate, 'messages_per_s': rate * len(TOPICS), 'median': med,
-                            'runs': runs,
-                            'ratio_cpu_per_msg': med['recorder']['cpu_us_per_msg'] /
-                            max(med['baseline']['cpu_us_per_msg'], 1e-9)})
+                            'runs': runs, 'ratio_cpu_per_msg': med['recorder']['cpu_us_per_msg'] / base,
+                            'ratio_cpu_per_msg_events_loop': med['recorder_events']['cpu_us_per_msg'] / base,
+                            'ratio_to_events_loop': med['recorder']['cpu_us_per_msg'] /
+                            max(med['recorder_events']['cpu_us_per_msg'], 1e-9),
+                            'target_cpu_percent': 15.0,
+                            'meets_target': med['recorder']['cpu_percent'] <= 15.0})
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f'{"steps/s":>8} {"msg/s":>7} | {"recorder rec/sent":>18} {"lost":>5} {"us/msg":>7} {"CPU%":>5} | '
-          f'{"raw sub rec/sent":>17} {"us/msg":>7} {"CPU%":>5} | {"ratio":>5}')
+    print(f'{"steps/s":>8} {"receiver":<16} {"rec/sent":>15} {"lost":>5} {"us/msg":>7} {"CPU%":>5} '
+          f'{"ratio to raw sub":>16}')
     for r in results:
-        a, b = r['median']['recorder'], r['median']['baseline']
-        print(f'{r["steps_per_s"]:8.0f} {r["messages_per_s"]:7.0f} | {a["received"]:8.0f}/{a["sent"]:<9.0f} '
-              f'{a["lost"]:5.0f} {a["cpu_us_per_msg"]:7.1f} {a["cpu_percent"]:5.0f} | '
-              f'{b["received"]:7.0f}/{b["sent"]:<9.0f} {b["cpu_us_per_msg"]:7.1f} {b["cpu_percent"]:5.0f} | '
-              f'{r["ratio_cpu_per_msg"]:5.2f}')
+        base = max(r['median']['baseline']['cpu_us_per_msg'], 1e-9)
+        for kind in KINDS:
+            a = r['median'][kind]
+            print(f'{r["steps_per_s"]:8.0f} {kind:<16} {a["received"]:7.0f}/{a["sent"]:<7.0f} '
+                  f'{a["lost"]:5.0f} {a["cpu_us_per_msg"]:7.1f} {a["cpu_percent"]:5.1f} '
+                  f'{a["cpu_us_per_msg"] / base:16.2f}')
     out = ROOT / 'bench' / 'results' / 'recorder.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
-        'name': 'recorder', 'figure': 'recorder CPU per recorded message [us] vs raw rclpy subscription',
+        'name': 'recorder',
+        'figure': 'recorder CPU per recorded message [us] and CPU % of a core (drain loop) vs its '
+        'EventsExecutor loop and a raw rclpy subscription that only counts, same run',
         'repeats': repeats, 'seconds_per_run': seconds,
-        'machine': {'platform': platform.platform(), 'cpus': os.cpu_count(),
-                    'python': platform.python_version(), 'load_average_at_end': os.getloadavg()},
+        'machine': runtime.machine(load_start),
         'results': results}, indent=1) + '\n')
     print(f'wrote {out}')
     return 0

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -31,11 +30,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from ehss_controller import laws  # noqa: E402
 from ehss_controller.closed_loop import paper_step_plant  # noqa: E402
+from ehss_controller.objective import objective  # noqa: E402
 from ehss_controller.reference import DEFAULT_REFERENCE, evaluate  # noqa: E402
+from ehss_lab import runtime  # noqa: E402
 from ehss_plant import model as pm  # noqa: E402
 from ehss_tuner.abc import ABC  # noqa: E402
 from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator, gain_matrix  # noqa: E402
-from ehss_tuner.objective import objective  # noqa: E402
 
 NAMES = ['lambda', 'gamma1']
 LOWER, UPPER = [9.0, 1e-10], [16.0, 1e-7]
@@ -76,7 +76,7 @@ def ivp_episode(gains_row: np.ndarray, duration: float, plant) -> tuple[float, f
 
 def table2(n: int, cycles: int) -> int:
     """The paper's Table 2 analogue: n independent runs (seeds 1..n) per phi option, best of each."""
-    from ehss_tuner.objective import METRIC_NAMES
+    from ehss_controller.objective import METRIC_NAMES
     spec = EpisodeSpec(law='backstepping', plant=paper_step_plant(), duration=20.0, seed=0)
     ev = ModelEvaluator(NAMES, spec)
     rows = []
@@ -107,16 +107,47 @@ def table2(n: int, cycles: int) -> int:
     return 0
 
 
+def machine_limit(gains_row: np.ndarray, plant, *, ticks_per_s: float, ticks_per_cpu_s: float,
+                  phase_ticks_per_s: float) -> dict:
+    """Per-tick arithmetic (counted replica), the machine's FMA peak (scalar / SIMD ymm / SIMD zmm, 1 core
+    and all cores) and what the evaluator reaches, as GFLOP/s and as a fraction of each peak."""
+    sys.path.insert(0, str(ROOT / 'tools'))
+    import flops_peak
+
+    from ehss_tuner import flops
+    work = flops.tick_work('backstepping', gains_row, plant)
+    per_tick = work['flops_per_tick']
+    peaks = {'default (ymm)': flops_peak.measure_in_subprocess(False),
+             'wide (zmm)': flops_peak.measure_in_subprocess(True)}
+    cores = os.cpu_count() or 1
+    reach = {'ticks_per_s_paper_run': ticks_per_s, 'ticks_per_s_phase': phase_ticks_per_s,
+             'ticks_per_cpu_s': ticks_per_cpu_s,
+             'gflops_paper_run': ticks_per_s * per_tick / 1e9,
+             'gflops_idle_cores_estimate': ticks_per_cpu_s * cores * per_tick / 1e9}
+    limits = {  # all cores; per CPU-second x cores (what idle cores give) and best wall of the run
+        'scalar_fma': peaks['default (ymm)']['scalar_1_core']['gflops_per_cpu_s'] * cores,
+        'simd_ymm_fma': peaks['default (ymm)']['simd_1_core']['gflops_per_cpu_s'] * cores,
+        'simd_zmm_fma': peaks['wide (zmm)']['simd_1_core']['gflops_per_cpu_s'] * cores}
+    frac = {k: reach['gflops_idle_cores_estimate'] / v for k, v in limits.items()}
+    paper_gflop = 5050 * 20001 * per_tick / 1e9
+    at_peak = {k: paper_gflop / v for k, v in limits.items()}
+    print(f'\nper tick: law {work["law_flops"]:.0f} flops ({work["law_special"]:.0f} special) + plant '
+          f'{work["plant_flops_fixed"]:.0f} + {work["plant_flops_per_attempt"]:.0f} x '
+          f'{work["attempts_per_tick"]:.3f} attempts = {per_tick:.0f} flops')
+    print(f'evaluator: {ticks_per_s:.3g} ticks/s wall ({reach["gflops_paper_run"]:.2f} GFLOP/s), '
+          f'{ticks_per_cpu_s:.3g} ticks per CPU-second ({reach["gflops_idle_cores_estimate"]:.2f} GFLOP/s on '
+          f'{cores} idle cores)')
+    for k, v in limits.items():
+        print(f'  peak {k:13s} {v:7.1f} GFLOP/s on {cores} cores: evaluator at {100 * frac[k]:5.2f} %; '
+              f'the paper run ({paper_gflop:.0f} GFLOP) would take {at_peak[k]:.1f} s at this peak')
+    return {'per_tick': work, 'peaks': peaks, 'limits_gflops_all_cores': limits, 'reach': reach,
+            'fraction_of_limit': frac, 'paper_run_gflop': paper_gflop, 'paper_run_s_at_limit': at_peak}
+
+
 def machine() -> dict:
-    cpu = ''
-    try:
-        cpu = next(line.split(':', 1)[1].strip() for line in Path('/proc/cpuinfo').read_text().splitlines()
-                   if line.startswith('model name'))
-    except (OSError, StopIteration):
-        pass
     import numba
-    return {'node': platform.node(), 'cpu': cpu, 'cpus': os.cpu_count(), 'python': platform.python_version(),
-            'numpy': np.__version__, 'numba': numba.__version__, 'numba_threads': numba.get_num_threads()}
+
+    return {**runtime.machine(), 'numba_threads': numba.get_num_threads()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -192,6 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f'[{"PASS" if idle_est < 60.0 else "FAIL"}] paper run < 60 s on idle cores (CPU time / {cores} '
           f'cores): {idle_est:.1f} s')
 
+    limit = machine_limit(G, plant, ticks_per_s=res.evaluations * 20001 / run_wall,
+                          ticks_per_cpu_s=res.evaluations * 20001 / run_cpu,
+                          phase_ticks_per_s=25 * 20001 / float(np.median(phase)))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     base = dict(zip(laws.gain_names('backstepping'), laws.gain_vector('backstepping').tolist(), strict=True))
@@ -218,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         'pass': {'paper_run_under_60s': bool(target_ok),
                  'paper_run_under_60s_idle_cores': bool(idle_est < 60.0)},
         'idle_core_estimate_s': idle_est,
+        'machine_limit': limit,
     }, indent=1) + '\n')
     print(f'wrote {out}')
     return 0

@@ -2,8 +2,9 @@
 """Soak: the realtime plant + controller + recorder at 1 kHz for a long run (default 600 s).
 
 Starts the three installed executables (``lib/<pkg>/<exe>``, the ``ros2 run`` layout) as separate
-processes, waits until the controller drives the plant and the recorder records, then for
-``--duration`` seconds samples every ``--sample`` seconds:
+processes with the main job's realtime settings (``tools/ehss demo`` without --rt: ``--placement``, plant
+and recorder niceness, 1 ns timer slack), waits until the controller drives the plant and the recorder
+records, then for ``--duration`` seconds samples every ``--sample`` seconds:
 
 - the plant's ``/diagnostics`` (step counter, achieved rate, period error, late/missing commands,
   overruns, skipped ticks, watchdog trips) -> tick-rate drift: the least-squares slope of the plant
@@ -19,82 +20,32 @@ Prints a table and writes ``bench/results/soak.json``. Baselines are the ideal f
     tools/soak.py                  # 10 minutes
     tools/soak.py --duration 120   # shorter
 
-Needs the ehss environment (``. ./ehss-env.sh``). DDS discovery stays on localhost.
+Needs the ehss environment (``. ./ehss-env.sh``). DDS discovery stays on localhost; the run reserves
+a ROS_DOMAIN_ID of its own (``--domain`` or an exported ROS_DOMAIN_ID overrides).
 """
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
 
-# containment first: before rclpy (imported below) reads the environment
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_LOCALHOST_ONLY'] = '1'
-os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+import numpy as np
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import shutil  # noqa: E402
-import signal  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+from ehss_lab import runtime
+from ehss_lab.bench import results_dir
+from ehss_lab.runtime import ManagedProcess, executable
 
-import numpy as np  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-INSTALL = ROOT / 'ros2_ws' / 'install'
-RESULTS = ROOT / 'bench' / 'results'
-NS = '/ehss'
+# containment first: before rclpy (imported in run()) reads the environment
+runtime.apply_containment()
 
 
-def exe(pkg: str, name: str) -> str:
-    return str(INSTALL / pkg / 'lib' / pkg / name)
-
-
-def machine() -> dict:
-    cpu = ''
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {'node': platform.node(), 'cpu': cpu, 'cpus': os.cpu_count(), 'python': platform.python_version(),
-            'platform': platform.platform(), 'rmw': os.environ.get('RMW_IMPLEMENTATION', ''),
-            'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', ''), 'loadavg_at_start': os.getloadavg()}
-
-
-class Proc:
-    """A child process with its output in a log file."""
-
-    def __init__(self, name: str, argv: list[str], log_dir: Path) -> None:
-        self.name = name
-        self.log_path = log_dir / f'{name}.log'
-        self._log = open(self.log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        env = dict(os.environ, PYTHONUNBUFFERED='1')
-        self.p = subprocess.Popen(argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
-        self.pid = self.p.pid
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors='replace')
-
-    def stop(self, grace: float = 20.0) -> int:
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if self.p.poll() is not None:
-                break
-            self.p.send_signal(sig)
-            try:
-                self.p.wait(timeout=grace)
-            except subprocess.TimeoutExpired:
-                continue
-        rc = self.p.wait()
-        self._log.close()
-        return rc
+def _proc(name: str, argv: list[str], log_dir: Path) -> ManagedProcess:
+    return ManagedProcess(argv, runtime.ros_env(), log_dir / f'{name}.log', name=name)
 
 
 def _json_line(text: str, key: str) -> dict | None:
@@ -116,117 +67,121 @@ def _slope(t: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(t, y, 1)[0])
 
 
-def reserve_domain() -> tuple[int, object]:
-    """A ROS_DOMAIN_ID no other ehss run holds (lock files as in tests/conftest.py), held while we run."""
-    import fcntl
-    lock_dir = Path(tempfile.gettempdir()) / 'ehss-ros-domains'
-    lock_dir.mkdir(exist_ok=True)
-    for i in range(232, 119, -1):
-        fh = open(lock_dir / f'{i}.lock', 'w')  # noqa: SIM115 - held for the run
+def _start(procs: dict[str, ManagedProcess], work: Path, bag: Path, plant_summary: Path,
+           placement: str = 'auto') -> None:
+    """Plant (realtime, 1 s diagnostics), controller and recorder into ``procs`` (as each starts, so a
+    failed start still stops the others), each logging into ``work``, with the main job's realtime
+    settings (``tools/ehss demo`` without --rt): CPU ``placement``, the plant at nice PLANT_NICE, the
+    recorder at nice RT_RECORDER_NICE, 1 ns timer slack."""
+    from ehss_lab.orchestration import PLANT_NICE, REALTIME_ARGS, lower_priority, pinned, placement_cpus
+    cpu_rec, cpu_plant, cpu_ctrl = placement_cpus(placement)
+    procs['plant'] = _proc('plant', pinned(cpu_plant, [
+        executable('ehss_plant', 'plant'), '--ros-args',
+        '-p', 'mode:=realtime', '-p', 'diagnostics_period:=1.0', '-p', 'stats_warmup:=2.0',
+        '-p', f'summary_path:={plant_summary}', *REALTIME_ARGS]), work)
+    lower_priority(procs['plant'], PLANT_NICE)   # its session group too, as the demo does
+    procs['controller'] = _proc('controller', pinned(cpu_ctrl, [
+        executable('ehss_controller', 'controller'), '--ros-args', *REALTIME_ARGS]), work)
+    procs['recorder'] = _proc('recorder', pinned(cpu_rec, [
+        executable('ehss_record', 'recorder'), '--ros-args', '-p', f'output:={bag}',
+        '-p', 'overwrite:=true']), work)
+    lower_priority(procs['recorder'])
+
+
+def _wait_ready(orch, procs: dict[str, ManagedProcess], diags: list) -> None:
+    """Until the recorder says so, diagnostics flow and the controller drives (watchdog open)."""
+    def ready() -> bool:
+        return ('recorder_ready' in procs['recorder'].output() and bool(diags)
+                and diags[-1][1].get('valve_closed_by_watchdog') == 'False')
+    if not orch.spin_for(60.0, ready):
+        for p in procs.values():
+            if not p.alive():
+                raise RuntimeError(f'{p.name} exited early:\n{p.output()[-2000:]}')
+        last = str(diags[-1][1]) if diags else 'no diagnostics'
+        raise RuntimeError(f'rig not ready after 60 s: {last}')
+    orch.spin_for(2.0)  # let the recorder subscribe to every topic
+
+
+def _sample(ps: dict, t0: float, diags: list) -> dict:
+    """RSS and CPU of each process, the load average and the plant's step now."""
+    import psutil
+
+    s = {'t': time.monotonic() - t0, 'loadavg_1min': os.getloadavg()[0]}
+    for n, p in ps.items():
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-            continue
-        return i, fh
-    raise RuntimeError('no free ROS_DOMAIN_ID in 120..232')
+            s[f'{n}_rss_mb'] = p.memory_info().rss / 2**20
+            s[f'{n}_cpu'] = p.cpu_percent(None)
+        except psutil.Error:
+            s[f'{n}_rss_mb'] = float('nan')
+            s[f'{n}_cpu'] = float('nan')
+    if diags:
+        s['step'] = int(diags[-1][1]['step'])
+    return s
+
+
+def _progress(s: dict, diags: list) -> None:
+    d = diags[-1][1] if diags else {}
+    print(f'  t={s["t"]:6.0f} s  step {d.get("step")}  rate {d.get("achieved_rate_hz")} Hz  '
+          f'p99 {d.get("period_err_p99_us")} us  rss plant/ctl/rec '
+          f'{s["plant_rss_mb"]:.1f}/{s["controller_rss_mb"]:.1f}/{s["recorder_rss_mb"]:.1f} MB', flush=True)
+
+
+def _soak(orch, procs: dict[str, ManagedProcess], diags: list, args: argparse.Namespace,
+          result: dict) -> tuple[list[dict], float, float, int]:
+    """Sample every ``args.sample`` s for ``args.duration`` s (or until a process dies: result['died']);
+    returns the samples, start and end time, and the index of the first diagnostics of the run."""
+    import psutil
+
+    ps = {n: psutil.Process(p.pid) for n, p in procs.items()}
+    for p in ps.values():
+        p.cpu_percent(None)
+    samples: list[dict] = []
+    d0 = len(diags)
+    t0 = time.monotonic()
+    print(f'soak: plant {procs["plant"].pid}, controller {procs["controller"].pid}, recorder '
+          f'{procs["recorder"].pid}; {args.duration:.0f} s, sampling every {args.sample:.0f} s', flush=True)
+    next_print = t0 + 60.0
+    while time.monotonic() - t0 < args.duration:
+        orch.spin_for(min(args.sample, max(0.0, args.duration - (time.monotonic() - t0))))
+        dead = [n for n, p in procs.items() if not p.alive()]
+        samples.append(_sample(ps, t0, diags))
+        if dead:
+            result['died'] = dead
+            print(f'soak: {dead} exited early', flush=True)
+            break
+        if time.monotonic() >= next_print:
+            next_print += 60.0
+            _progress(samples[-1], diags)
+    return samples, t0, time.monotonic(), d0
 
 
 def run(args: argparse.Namespace) -> dict:
-    import psutil
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
+    from ehss_lab.orchestration import PLANT_NICE, RT_RECORDER_NICE, Orchestrator, placement_cpus
 
     work = Path(tempfile.mkdtemp(prefix='ehss-soak-'))
     os.environ.setdefault('ROS_LOG_DIR', str(work / 'ros'))
     bag = Path(args.bag) if args.bag else work / 'soak_bag'
     plant_summary = work / 'plant_summary.json'
-    procs: dict[str, Proc] = {}
-    rclpy.init()
-    node = Node('ehss_soak_monitor', namespace=NS)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    procs: dict[str, ManagedProcess] = {}
     diags: list[tuple[float, dict]] = []
 
-    def on_diag(arr: DiagnosticArray) -> None:
+    def on_diag(arr) -> None:
         for st in arr.status:
             if 'plant loop' in st.name:
                 diags.append((time.monotonic(), {kv.key: kv.value for kv in st.values}))
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)
-
-    def spin_for(seconds: float, until=None) -> bool:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            if until is not None and until():
-                return True
-            ex.spin_once(timeout_sec=0.05)
-        return bool(until()) if until is not None else True
-
-    samples: list[dict] = []
-    result: dict = {}
+    orch = Orchestrator('ehss_soak_monitor', on_diagnostics=on_diag, diagnostics_depth=50)
+    result: dict = {'settings': {'placement': args.placement, 'cpus': list(placement_cpus(args.placement)),
+                                 'plant_nice': PLANT_NICE, 'recorder_nice': RT_RECORDER_NICE}}
     try:
-        procs['plant'] = Proc('plant', [exe('ehss_plant', 'plant'), '--ros-args', '-p', 'mode:=realtime',
-                                        '-p', 'diagnostics_period:=1.0', '-p', 'stats_warmup:=2.0',
-                                        '-p', f'summary_path:={plant_summary}'], work)
-        procs['controller'] = Proc('controller', [exe('ehss_controller', 'controller')], work)
-        procs['recorder'] = Proc('recorder', [exe('ehss_record', 'recorder'), '--ros-args',
-                                              '-p', f'output:={bag}', '-p', 'overwrite:=true'], work)
-        # ready: the recorder says so, diagnostics flow, the controller drives (watchdog open)
-        def ready() -> bool:
-            return ('recorder_ready' in procs['recorder'].output() and bool(diags)
-                    and diags[-1][1].get('valve_closed_by_watchdog') == 'False')
-        if not spin_for(60.0, ready):
-            for p in procs.values():
-                if p.p.poll() is not None:
-                    raise RuntimeError(f'{p.name} exited early:\n{p.output()[-2000:]}')
-            last = str(diags[-1][1]) if diags else 'no diagnostics'
-            raise RuntimeError(f'rig not ready after 60 s: {last}')
-        spin_for(2.0)  # let the recorder subscribe to every topic
-        ps = {n: psutil.Process(p.pid) for n, p in procs.items()}
-        for p in ps.values():
-            p.cpu_percent(None)
-        d0 = len(diags)
-        t0 = time.monotonic()
-        print(f'soak: plant {procs["plant"].pid}, controller {procs["controller"].pid}, recorder '
-              f'{procs["recorder"].pid}; {args.duration:.0f} s, sampling every {args.sample:.0f} s',
-              flush=True)
-        next_print = t0 + 60.0
-        while time.monotonic() - t0 < args.duration:
-            spin_for(min(args.sample, max(0.0, args.duration - (time.monotonic() - t0))))
-            dead = [n for n, p in procs.items() if p.p.poll() is not None]
-            s = {'t': time.monotonic() - t0, 'loadavg_1min': os.getloadavg()[0]}
-            for n, p in ps.items():
-                try:
-                    s[f'{n}_rss_mb'] = p.memory_info().rss / 2**20
-                    s[f'{n}_cpu'] = p.cpu_percent(None)
-                except psutil.Error:
-                    s[f'{n}_rss_mb'] = float('nan')
-                    s[f'{n}_cpu'] = float('nan')
-            if diags:
-                s['step'] = int(diags[-1][1]['step'])
-            samples.append(s)
-            if dead:
-                result['died'] = dead
-                print(f'soak: {dead} exited early', flush=True)
-                break
-            if time.monotonic() >= next_print:
-                next_print += 60.0
-                d = diags[-1][1] if diags else {}
-                print(f'  t={s["t"]:6.0f} s  step {d.get("step")}  rate {d.get("achieved_rate_hz")} Hz  '
-                      f'p99 {d.get("period_err_p99_us")} us  rss plant/ctl/rec '
-                      f'{s["plant_rss_mb"]:.1f}/{s["controller_rss_mb"]:.1f}/{s["recorder_rss_mb"]:.1f} MB',
-                      flush=True)
-        t_end = time.monotonic()
+        _start(procs, work, bag, plant_summary, args.placement)
+        _wait_ready(orch, procs, diags)
+        samples, t0, t_end, d0 = _soak(orch, procs, diags, args, result)
         window = [(t, d) for t, d in diags[d0:] if t <= t_end]
     finally:
         # recorder first (it finalises the bag while everything still runs), then controller, plant
-        rcs = {n: procs[n].stop() for n in ('recorder', 'controller', 'plant') if n in procs}
-        outputs = {n: p.log_path.read_text(errors='replace') for n, p in procs.items()}
-        node.destroy_node()
-        ex.shutdown()
-        rclpy.try_shutdown()
+        rcs = {n: procs[n].stop(20.0) for n in ('recorder', 'controller', 'plant') if n in procs}
+        outputs = {n: p.output() for n, p in procs.items()}
+        orch.close()
     rec = _json_line(outputs.get('recorder', ''), 'recorder') or {}
     plant = json.loads(plant_summary.read_text()) if plant_summary.exists() else {}
     result.update(figures(window, samples, rec, plant, t_end - t0, args))
@@ -355,8 +310,12 @@ def table(res: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--duration', type=float, default=600.0, help='soak length [s] (default 600)')
+    ap.add_argument('--placement', default='auto', choices=['auto', 'none', 'pair', 'split'],
+                    help='CPU placement of plant, controller, recorder as in tools/ehss demo '
+                         '(default auto: pair on 2+ CPUs)')
     ap.add_argument('--sample', type=float, default=5.0, help='RSS/CPU sampling period [s] (default 5)')
-    ap.add_argument('--output', type=Path, default=RESULTS / 'soak.json', help='JSON result file')
+    ap.add_argument('--output', type=Path, default=None,
+                    help='JSON result file (default bench/results/soak.json)')
     ap.add_argument('--bag', default='', help='keep the recorded bag at this folder (default: temporary)')
     ap.add_argument('--keep-bag', action='store_true', help='do not delete the temporary bag')
     ap.add_argument('--domain', type=int, default=None,
@@ -364,22 +323,27 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.sample <= 0:
         ap.error('--duration and --sample must be > 0')
-    lock = None
-    if args.domain is None:
-        args.domain, lock = reserve_domain()
-    if not 0 <= args.domain <= 232:
-        ap.error('--domain must be in 0..232')
-    os.environ['ROS_DOMAIN_ID'] = str(args.domain)
-    info = machine()
+    if args.domain is not None:
+        if not 0 <= args.domain <= runtime.MAX_DOMAIN_ID:
+            ap.error(f'--domain must be in 0..{runtime.MAX_DOMAIN_ID}')
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain)
+    try:
+        domain = runtime.use_run_domain()
+    except (ValueError, RuntimeError) as exc:
+        ap.error(str(exc))
+    output = args.output or results_dir() / 'soak.json'
+    load_start = os.getloadavg()
     t_start = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
-    res = run(args)
-    res = {'benchmark': 'soak', 'started_utc': t_start,
-           'machine': {**info, 'loadavg_at_end': os.getloadavg()}, **res}
+    try:
+        res = run(args)
+    finally:
+        if domain.lease is not None:
+            domain.lease.release()
+    res = {'benchmark': 'soak', 'started_utc': t_start, 'machine': runtime.machine(load_start), **res}
     print(table(res))
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(res, indent=1) + '\n')
-    print(f'wrote {args.output}')
-    del lock
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(res, indent=1) + '\n')
+    print(f'wrote {output}')
     return 1 if res.get('died') else 0
 
 

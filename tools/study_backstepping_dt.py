@@ -20,9 +20,9 @@ Sections:
 2. ``tuning``: ABC (ehss_tuner.abc, canonical, phi in [-1, 1]) + the model evaluator
    (ehss_tuner.evaluators.ModelEvaluator = closed_loop.simulate_batch) with the SAME budget for
    backstepping_dt, smc and pid, per reference (the paper's protocol), over each law's GAIN_TABLE
-   ``tune`` ranges; then one joint ABC run of backstepping_dt minimising max_ref J_ref / best_ref (best_ref
-   = min of tuned SMC and tuned PID on that reference): the shipped gains (rounded to 4 significant
-   digits, written to config/backstepping_dt.yaml with --write-config).
+   ``tune`` ranges. The shipped backstepping_dt gains are not tuned here but by the robust ABC of
+   tools/study_delay.py --tune (command delays, current limits, d); the per-reference SMC and PID gains
+   tuned here are that study's strongest baselines.
 3. ``evaluation``: shipped gains vs SMC/PID (tuned in this run, and their shipped defaults): objective,
    RMS and steady-state error, max |u|, saturation (whole run and steady state = last 25 %), total
    variation of u per second in steady state.
@@ -30,29 +30,27 @@ Sections:
    temperature ramp 2..12 s, stiffness step +5000 N/m at 10 s, d = 0.1 m/s) on all four references;
    d = 0.1 m/s on all four; sensor noise; control rates 1..20 kHz. Adaptive estimates: min/max over the run.
 
-Usage: tools/study_backstepping_dt.py [--colony 30] [--cycles 30] [--seed 1] [--write-config] [--quick]
+Usage: tools/study_backstepping_dt.py [--colony 30] [--cycles 30] [--seed 1] [--quick]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ehss_lab import runtime
+
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'ros2_ws' / 'src' / 'ehss_controller' / 'config' / 'backstepping_dt.yaml'
 OUT = ROOT / 'bench' / 'results' / 'backstepping_dt.json'
 
 LAWS = ('backstepping_dt', 'smc', 'pid')
 #: tuned gains per law (the rest at GAIN_TABLE defaults); ranges = GainSpec.tune
 TUNED = {
-    'backstepping_dt': ('c1', 'c2', 'c3', 'v_max', 'gamma_theta', 'k_r'),
+    'backstepping_dt': ('c1', 'c2', 'c3', 'gamma_theta', 'k_r'),
     'smc': ('lambda', 'K', 'phi', 'k_s'),
     'pid': ('Kp', 'Ki', 'Kd'),
 }
@@ -89,7 +87,7 @@ def reference(ref: str) -> str:
 
 def episode_metrics(tr) -> list[dict]:
     """Per-episode metrics of a Traces batch, with steady-state saturation / max |u| added."""
-    from ehss_tuner.objective import score_traces
+    from ehss_controller.objective import score_traces
     m = score_traces(tr)
     n = tr.t.size
     ss0 = min(n - 2, int(np.floor(n * (1.0 - STEADY_FRACTION))))
@@ -121,7 +119,7 @@ def threshold(quick: bool) -> dict:
     from ehss_controller.closed_loop import paper_step_plant, simulate, simulate_batch
     from ehss_controller.laws import gain_vector
     from ehss_controller.laws.common import PAPER_BACKSTEPPING
-    from ehss_tuner.objective import score_traces
+    from ehss_controller.objective import score_traces
 
     base = dict(PAPER_BACKSTEPPING, adapt_mode=2, sign_mode=2, epsilon=0.05)
     lam = base['lambda']
@@ -130,15 +128,16 @@ def threshold(quick: bool) -> dict:
     rates = [5000, 10000, 15000, 16000, 17000, 18000, 20000]
     rows = []
     for rate in rates:
-        tr = simulate('backstepping', base, paper_step_plant(), 'step:0.2', duration=dur,
+        tr = simulate('backstepping_paper', base, paper_step_plant(), 'step:0.2', duration=dur,
                       control_rate_hz=rate)
         m = {k: float(np.asarray(v).ravel()[0]) for k, v in score_traces(tr).items()}
         rows.append({'control_rate_hz': rate, 'pole_T': pole / rate,
                      'saturation_fraction': m['saturation_fraction'],
                      'tv_u_per_s_ss': m['tv_u_per_s_ss'], 'objective': m['objective']})
     lams = [4.0, 5.0, 6.0, 6.5, 7.0, 8.0, 9.0]
-    G = np.stack([gain_vector('backstepping', dict(base, **{'lambda': x})) for x in lams])
-    tr = simulate_batch('backstepping', G, paper_step_plant(), 'step:0.2', duration=dur, control_rate_hz=1000)
+    G = np.stack([gain_vector('backstepping_paper', dict(base, **{'lambda': x})) for x in lams])
+    tr = simulate_batch('backstepping_paper', G, paper_step_plant(), 'step:0.2', duration=dur,
+                        control_rate_hz=1000)
     m = score_traces(tr)
     lam_rows = [{'lambda': x, 'pole_T': (x ** 4 + x ** 3 / 2 + x) / 1000.0,
                  'saturation_fraction': float(m['saturation_fraction'][i]),
@@ -178,57 +177,53 @@ def tune_one(law: str, ref: str, colony: int, cycles: int, seed: int) -> dict:
             'wall_s': time.perf_counter() - t0}
 
 
-def tune_joint(best_ref: dict[str, float], colony: int, cycles: int, seed: int) -> dict:
-    """backstepping_dt, one gain set for all four references: minimise max_ref J_ref / best_ref."""
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
-    law = 'backstepping_dt'
-    names = list(TUNED[law])
-    evs = {ref: ModelEvaluator(names, EpisodeSpec(law=law, plant=plant_for(ref), reference=reference(ref),
-                                                  duration=DURATION)) for ref in REF_NAMES}
-
-    def func(X: np.ndarray) -> np.ndarray:
-        ratios = np.stack([evs[ref](X) / best_ref[ref] for ref in REF_NAMES])
-        return np.where(np.all(np.isfinite(ratios), axis=0), ratios.max(axis=0), np.inf)
-
-    t0 = time.perf_counter()
-    names, res = _abc(func, law, colony, cycles, seed)
-    return {'gains': dict(zip(names, map(float, res.x), strict=True)), 'max_ratio': float(res.f),
-            'evaluations_per_reference': int(res.evaluations), 'episodes': 4 * int(res.evaluations),
-            'wall_s': time.perf_counter() - t0}
-
-
-def round_sig(x: float, sig: int = 4) -> float:
-    return float(f'{x:.{sig}g}') if x != 0 and math.isfinite(x) else float(x)
-
-
-# ---------------------------------------------------------------------------------------- main
-def write_config(gains: dict[str, float], note: str) -> None:
-    from ehss_controller import laws
-    lines = [
-        '# backstepping_dt: adaptive backstepping for the 1 kHz ZOH loop (docs/backstepping-1khz.md).',
-        f'# Tuned gains: {note}',
-        '# Use: ros2 run ehss_controller controller --ros-args --params-file config/backstepping_dt.yaml',
-        '/**:', '  ros__parameters:', '    controller: backstepping_dt', '    backstepping_dt:']
-    for g in laws.GAIN_TABLE['backstepping_dt']:
-        v = gains.get(g.name, g.default)
-        val = str(int(v)) if g.integer else repr(float(v))
-        lines.append(f'      {g.name}: {val}  # [{g.unit}] range [{g.lo:g}, {g.hi:g}]')
-    CONFIG.write_text('\n'.join(lines) + '\n')
-
-
 def shipped_gains() -> dict[str, float]:
-    """Gains of config/backstepping_dt.yaml (flat 'name: value' lines under backstepping_dt)."""
-    out: dict[str, float] = {}
-    inside = False
-    for line in CONFIG.read_text().splitlines():
-        s = line.split('#', 1)[0].rstrip()
-        if s.strip() == 'backstepping_dt:':
-            inside = True
-            continue
-        if inside and s.strip() and ':' in s:
-            k, v = (x.strip() for x in s.split(':', 1))
-            out[k] = float(v)
-    return out
+    """The shipped gains: GAIN_TABLE['backstepping_dt'] defaults (= config/backstepping_dt.yaml, generated
+    from the table; tuned by tools/study_delay.py --tune)."""
+    from ehss_controller import laws
+    names = laws.gain_names('backstepping_dt')
+    return dict(zip(names, laws.gain_vector('backstepping_dt').tolist(), strict=True))
+
+
+def _g(v: float) -> str:
+    return f'{v:.4g}'
+
+
+def markdown(result: dict) -> str:
+    """Section 3 of docs/backstepping-1khz.md (the tables) from a result dict."""
+    ev, rob = result['evaluation'], result['robustness']
+    L = ['| reference | J shipped | J per-ref tuned | J SMC tuned | J PID tuned | ratio shipped / best | '
+         'ratio per-ref tuned / best | ratio shipped / best default |', '|---|---|---|---|---|---|---|---|']
+    for ref, row in ev.items():
+        L.append(f"| {ref} | {_g(row['backstepping_dt_shipped']['objective'])} | "
+                 f"{_g(row['backstepping_dt_tuned']['objective'])} | {_g(row['smc_tuned']['objective'])} | "
+                 f"{_g(row['pid_tuned']['objective'])} | **{row['ratio_shipped_to_best_tuned']:.2f}** | "
+                 f"{row['ratio_tuned_to_best_tuned']:.2f} | {row['ratio_shipped_to_best_default']:.2f} |")
+    L += ['', 'Shipped gains, steady state = last 25 % (15-20 s):', '',
+          '| reference | RMS error mm | ss mean \\|e\\| mm | max \\|u\\| mA (whole run / ss) | '
+          'ticks at limit (run / ss) | TV_ss A/s: backstepping_dt | SMC tuned | SMC default |',
+          '|---|---|---|---|---|---|---|---|']
+    for ref, row in ev.items():
+        m = row['backstepping_dt_shipped']
+        L.append(f"| {ref} | {1e3 * m['rms_error']:.3f} | {1e3 * m['steady_state_error']:.4f} | "
+                 f"{1e3 * m['max_abs_u']:.2f} / {1e3 * m['max_abs_u_ss']:.3f} | "
+                 f"{m['saturation_fraction']:.3f} / {m['saturation_fraction_ss']:.3g} | "
+                 f"{m['tv_u_per_s_ss']:.3g} | {row['smc_tuned']['tv_u_per_s_ss']:.3g} | "
+                 f"{row['smc_default']['tv_u_per_s_ss']:.3g} |")
+    L += ['', 'Robustness (shipped gains; max |estimate| over the run, theta in m/s^2, d_hat in m/s):', '',
+          '| scenario | reference | J | ss mean \\|e\\| mm | ticks at limit ss | TV_ss A/s | '
+          'max \\|theta_hat_i\\| | d_hat end |', '|---|---|---|---|---|---|---|---|']
+    for scen in ('drift', 'disturbed', 'noise'):
+        for ref, m in rob[scen].items():
+            th = max(max(abs(e['min']), abs(e['max']))
+                     for n, e in m['estimates'].items() if n.startswith('theta'))
+            L.append(f"| {scen} | {ref} | {_g(m['objective'])} | {1e3 * m['steady_state_error']:.4f} | "
+                     f"{m['saturation_fraction_ss']:.3g} | {m['tv_u_per_s_ss']:.3g} | {th:.3g} | "
+                     f"{m['estimates']['d_hat']['end']:.4f} |")
+    rates = '; '.join(f"{int(r) // 1000} kHz J = {_g(m['objective'])}, TV_ss {m['tv_u_per_s_ss']:.2g} A/s"
+                      for r, m in rob['rates'].items())
+    L += ['', f'Control rate (shipped gains, step 0.2 m with d): {rates}.']
+    return '\n'.join(L)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -236,7 +231,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--colony', type=int, default=30)
     ap.add_argument('--cycles', type=int, default=30)
     ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--write-config', action='store_true', help='write the joint ABC optimum to the YAML')
     ap.add_argument('--quick', action='store_true', help='tiny budget (smoke run; numbers not for the docs)')
     ap.add_argument('--out', default=str(OUT))
     a = ap.parse_args(argv)
@@ -264,10 +258,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f'   {ref:10s} {law:16s} J = {tuned[law][ref]["objective"]:.5g}  '
                   f'({tuned[law][ref]["evaluations"]} evals, {tuned[law][ref]["wall_s"]:.0f} s)', flush=True)
     best_ref = {ref: min(tuned['smc'][ref]['objective'], tuned['pid'][ref]['objective']) for ref in REF_NAMES}
-    joint = tune_joint(best_ref, a.colony, a.cycles, a.seed)
-    joint['gains_rounded'] = {k: round_sig(v) for k, v in joint['gains'].items()}
-    print(f'   joint backstepping_dt: max ratio {joint["max_ratio"]:.3g}, gains {joint["gains_rounded"]}',
-          flush=True)
     result['tuning'] = {
         'optimiser': 'ehss_tuner.abc.ABC (canonical, phi in [-1, 1], limit = SN*D)',
         'evaluator': 'ehss_tuner.evaluators.ModelEvaluator (closed_loop.simulate_batch, 1 kHz)',
@@ -276,12 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         'tuned_gains': {law: list(TUNED[law]) for law in LAWS},
         'ranges': {law: {n: list(_bounds(law)[1:3][i][j] for i in range(2)) for j, n in enumerate(TUNED[law])}
                    for law in LAWS},
-        'per_reference': tuned, 'best_smc_pid': best_ref, 'joint': joint}
-    if a.write_config:
-        write_config(joint['gains_rounded'],
-                     f'joint ABC (colony {a.colony}, {a.cycles} cycles, seed {a.seed}) over the four paper '
-                     'references at 1 kHz, minimising max J/J_best(SMC, PID); tools/study_backstepping_dt.py')
-    ship = shipped_gains() if CONFIG.exists() else joint['gains_rounded']
+        'per_reference': tuned, 'best_smc_pid': best_ref}
+    ship = shipped_gains()
     result['shipped_gains'] = ship
 
     print('3. evaluation ...', flush=True)
@@ -312,12 +298,11 @@ def main(argv: list[str] | None = None) -> int:
     rob['rates'] = {str(rate): run_law('backstepping_dt', ship, 'step_0.2', 'paper', rate)
                     for rate in (1000, 2000, 5000, 10000, 20000)}
     result['robustness'] = rob
-    result['machine'] = {'node': platform.node(), 'cpu_count': os.cpu_count(),
-                         'python': sys.version.split()[0],
-                         'platform': platform.platform()}
+    result['machine'] = runtime.machine()
     result['date_utc'] = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
     result['wall_s'] = time.perf_counter() - t_start
     print(table(result))
+    print(markdown(result))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))

@@ -7,7 +7,7 @@ current limit 10 mA) with the backstepping law at control rates 1, 2, 5, 10, 20 
 shrinks to the control period above 1 kHz), for the paper-faithful configuration and three variants,
 prints a table and writes bench/results/discrete_time.json.
 
-Metrics (``ehss_tuner.objective.metrics``): objective (5.1) (G1 = G2 = 1, samples every 0.01 s), RMS
+Metrics (``ehss_controller.objective.metrics``): objective (5.1) (G1 = G2 = 1, samples every 0.01 s), RMS
 error, steady-state error (mean |e1| over the last 25 % = 15..20 s), max |u|, fraction of ticks at the
 current limit, total variation of u per second over the steady-state window.
 
@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from ehss_lab import runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,16 +43,16 @@ VARIANTS = {
 def run(duration: float, rates: list[int]) -> dict:
     from ehss_controller.closed_loop import paper_step_plant, simulate
     from ehss_controller.laws.common import PAPER_BACKSTEPPING
-    from ehss_tuner.objective import score_traces
+    from ehss_controller.objective import score_traces
 
     plant = paper_step_plant()
-    simulate('backstepping', PAPER_BACKSTEPPING, plant=plant, duration=0.01)  # JIT warm-up
+    simulate('backstepping_paper', PAPER_BACKSTEPPING, plant=plant, duration=0.01)  # JIT warm-up
     rows = []
     for vname, over in VARIANTS.items():
         gains = dict(PAPER_BACKSTEPPING, **over)
         for rate in rates:
             t0 = time.perf_counter()
-            tr = simulate('backstepping', gains, plant=plant, reference='step:0.2', duration=duration,
+            tr = simulate('backstepping_paper', gains, plant=plant, reference='step:0.2', duration=duration,
                           control_rate_hz=rate)
             wall = time.perf_counter() - t0
             m = {k: float(np.asarray(v).ravel()[0]) for k, v in score_traces(tr).items()}
@@ -74,8 +74,7 @@ def run(duration: float, rates: list[int]) -> dict:
         'plant': 'closed_loop.paper_step_plant() (Table 1, contact load on, d = 0.1 m/s, RK4 n_sub = 2)',
         'nominal': 'Table 1 (controller does not know dkl, theta, delta_f, d)',
         'variants': VARIANTS, 'rows': rows,
-        'machine': {'node': platform.node(), 'cpu_count': os.cpu_count(), 'python': sys.version.split()[0],
-                    'platform': platform.platform()},
+        'machine': runtime.machine(),
         'date_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
     }
 
@@ -85,17 +84,19 @@ LAMBDAS = tuple(float(x) for x in np.arange(2.0, 20.01, 0.5))
 
 def lambda_boundary(rates: list[int], duration: float) -> list[dict]:
     """Largest lambda (grid 2..20 step 0.5) whose steady state is smooth at each rate: saturation fraction
-    < 1 % and TV of u < 0.1 A/s over the last 25 % of a ``duration`` (10) s step run, with the shipped
-    backstepping defaults (wide boundary layer epsilon = 0.5, k_sigma = 1000, derived Delta F bounds) so
-    that only lambda varies; all lambdas of a rate in one batch kernel."""
+    < 1 % and TV of u < 0.1 A/s over the last 25 % of a ``duration`` (10) s step run, with the lab's
+    re-read options of the paper's law (``laws.PAPER_REREAD``: wide boundary layer epsilon = 0.5,
+    k_sigma = 1000, derived Delta F bounds) so that only lambda varies; all lambdas of a rate in one batch
+    kernel."""
     from ehss_controller import laws
     from ehss_controller.closed_loop import paper_step_plant, simulate_batch
-    from ehss_tuner.objective import score_traces
+    from ehss_controller.objective import score_traces
 
-    G = np.stack([laws.gain_vector('backstepping', {'lambda': lam}) for lam in LAMBDAS])
+    G = np.stack([laws.gain_vector('backstepping_paper', dict(laws.PAPER_REREAD, **{'lambda': lam}))
+                  for lam in LAMBDAS])
     out = []
     for rate in rates:
-        tr = simulate_batch('backstepping', G, plant=paper_step_plant(), reference='step:0.2',
+        tr = simulate_batch('backstepping_paper', G, plant=paper_step_plant(), reference='step:0.2',
                             duration=duration, control_rate_hz=rate)
         m = score_traces(tr)
         ss0 = int(0.75 * tr.t.size)

@@ -8,10 +8,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+try:  # the lab runtime, from the overlay; before the first build, from its source folder
+    import ehss_lab  # noqa: F401
+except ModuleNotFoundError:
+    sys.path.append(str(Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src' / 'ehss_lab'))
 
 #: subcommand name -> module in ehss_cli (order = order in --help)
 SUBCOMMANDS = {
@@ -21,11 +26,13 @@ SUBCOMMANDS = {
     'tune': 'tune',
     'record': 'record',
     'replay': 'replay',
+    'live': 'live',
     'resim': 'resim',
     'plot': 'plot',
     'study': 'study',
     'reproduce': 'reproduce',
     'bench': 'bench',
+    'completion': 'completion',
 }
 
 
@@ -58,10 +65,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments and run the chosen subcommand."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    if '_ARGCOMPLETE' in os.environ:  # called by the shell completion code (tools/ehss completion)
+        import argcomplete
+
+        argcomplete.autocomplete(parser)  # prints the completions and exits
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ['test'] and not {'-h', '--help'} & set(argv[1:2]):
+        # everything after `test` goes to pytest as is (argparse would take `-q`, `-k` for its own)
+        args = parser.parse_args(['test'])
+        args.pytest_args = argv[1:]
+    else:
+        args = parser.parse_args(argv)
     if not getattr(args, '_run', None):
         parser.print_help()
-        return 0 if argv is None and len(sys.argv) == 1 else 2
+        return 0 if not argv else 2
     return int(args._run(args) or 0)
 
 

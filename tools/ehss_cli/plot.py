@@ -2,7 +2,7 @@
 
 One PNG with three panels in the style of the paper's figures 5-10 (position vs reference, control
 current, tracking error; one line per bag, e.g. BSC, BSC+ABC, SMC overlaid), and a summary table
-(objective of eq. 5.1 and metrics, scored by ehss_tuner.objective) printed and saved as NAME.md and
+(objective of eq. 5.1 and metrics, scored by ehss_controller.objective) printed and saved as NAME.md and
 NAME.json beside the PNG.
 """
 
@@ -57,7 +57,7 @@ def summary_table(rows: list[dict]) -> str:
 
 
 def plot_runs(traces: list, output: Path, title: str | None = None) -> Path:
-    """Write the three-panel figure of the given ehss_record.traces.Traces; return the PNG path."""
+    """Write the three-panel figure of the given ehss_record.traces.BagTraces; return the PNG path."""
     import matplotlib
 
     matplotlib.use('Agg')
@@ -104,7 +104,7 @@ def make_report(bags: list[Path], labels: list[str], output: Path | None, title:
 
     traces = [load_traces(b, labels[i] if i < len(labels) else None, duration) for i, b in enumerate(bags)]
     rows = [{'label': tr.label, 'bag': str(b), 'controller': tr.controller, 'score': score(tr),
-             'info': tr.info}
+             'info': tr.info, 'bag_warning': tr.bag_report.warning() if tr.bag_report else ''}
             for tr, b in zip(traces, bags, strict=True)]
     if output is None:
         output = (bags[0] if bags[0].is_dir() else bags[0].parent) / 'plot.png'
@@ -130,4 +130,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(summary_table(rows))
     print(f'\nfigure: {png}\ntable:  {png.with_suffix(".md")} and {png.with_suffix(".json")}')
-    return 0
+    warnings = [r['bag_warning'] for r in rows if r['bag_warning']]
+    for w in warnings:
+        print(f'WARNING: scored only what could be read: {w}', file=sys.stderr)
+    return 3 if warnings else 0  # 3: finished on a damaged or cut bag (docs/recording.md)

@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--namespace', default=None, help='rig namespace (default: the bag has one)')
     parser.add_argument('--json', type=Path, default=None, help='also write the result as JSON here')
     parser.add_argument('--require-exact', action='store_true',
-                        help='exit 1 unless the deviation is at rounding level')
+                        help='exit 1 unless the deviation is at rounding level (exit 3: the bag was '
+                        'damaged or cut, the result covers what could be read)')
 
 
 def _value(text: str):
@@ -63,4 +64,8 @@ def run(args: argparse.Namespace) -> int:
     print('exact (rounding level)' if res.exact else 'NOT exact')
     if args.json:
         args.json.write_text(json.dumps(res.to_dict(), indent=1) + '\n')
-    return 1 if args.require_exact and not res.exact else 0
+    if res.bag_warning:
+        print(f'WARNING: re-simulated only what could be read: {res.bag_warning}', file=sys.stderr)
+    if args.require_exact and not res.exact:
+        return 1
+    return 3 if res.bag_warning else 0  # 3: finished on a damaged or cut bag (docs/recording.md)

@@ -3,22 +3,35 @@
 Default: in-process on the model evaluator (no ROS needed), e.g. the paper's run::
 
     tools/ehss tune --gain lambda=9:16 --gain gamma1=1e-10:1e-7:log --colony 50 --cycles 100 --out runs/paper
+    tools/ehss tune --dask tcp://10.0.0.5:8786 ...        # the same run on a Dask cluster (same result)
 
-``--ros`` sends the same request as an ``ehss_tuner/tune`` action goal to a running tuner node
-(``ros2 run ehss_tuner tuner``) and prints its per-cycle feedback; ``--evaluator hil`` then runs every
-candidate as a lockstep episode over ROS.  Results: OUT/params.yaml (load it into the controller with
-``--ros-args --params-file OUT/params.yaml``), OUT/history.json, OUT/history.csv.
+``--ros`` sends the same request as an ``ehss_tuner/tune`` action goal to a tuner node and prints its
+feedback; ``--evaluator hil`` (implies ``--ros``) runs every candidate as a lockstep episode over ROS::
+
+    tools/ehss tune --evaluator hil --rigs 2 --cycles 2 --colony 4 --duration 1   # starts 2 rigs (+ a tuner)
+    tools/ehss tune --evaluator hil --rigs /rigA,/rigB ...                         # attaches to running rigs
+
+``--rigs N`` starts N rigs in namespaces /rig1 .. /rigN (lockstep plant with the paper's d = 0.1 m/s and a
+controller; one ``ehss_controller rig`` process each when that composed entry point is installed) and a
+tuner node when none answers at ``--namespace``; all of them are stopped at the end.  Results:
+OUT/params.yaml (load it into the controller with ``--ros-args --params-file OUT/params.yaml``),
+OUT/history.json, OUT/history.csv.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 
-HELP = 'tune controller gains with ABC (model evaluator in-process, or the tune action of a tuner node)'
+HELP = ('tune controller gains with ABC (model evaluator in-process or on Dask, or the tune action of a '
+        'tuner node)')
+# publish_clock off: /clock is one global topic, N rigs would publish N interleaved clocks
+RIG_PLANT = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'autostart:=false',
+             '-p', 'publish_clock:=false', '-p', 'disturbance:=constant', '-p', 'dist_amplitude:=0.1']
+#: how long the goal's acceptance is awaited before the handle is built from the goal's own id [s]
+GOAL_RESPONSE_S = 10.0
 
 
 def _gain(text: str) -> tuple[str, float, float, bool]:
@@ -34,27 +47,52 @@ def _gain(text: str) -> tuple[str, float, float, bool]:
     return name.strip(), lo, hi, log
 
 
+def _rigs(text: str) -> int | list[str]:
+    """``--rigs``: a count (start that many) or namespaces separated by commas (attach)."""
+    text = text.strip()
+    if text.isdigit():
+        n = int(text)
+        if not 1 <= n <= 16:
+            raise argparse.ArgumentTypeError(f'--rigs N needs 1 <= N <= 16 (got {n})')
+        return n
+    names = [t.strip() for t in text.split(',') if t.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError('--rigs expects a count or namespaces, e.g. /rig1,/rig2')
+    return names
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--controller', default='backstepping', help='law whose gains are tuned')
+    parser.add_argument('--controller', default='backstepping_paper',
+                        help="law whose gains are tuned (default: the paper's law, as in its Table 2; "
+                             'ehss_controller.experiments.TABLE2)')
     parser.add_argument('--gain', type=_gain, action='append', metavar='NAME=LO:HI[:log]',
-                        help='a tuned gain and its bounds (repeat); default: the paper\'s lambda and gamma1')
-    parser.add_argument('--reference', default='', help='reference spec, e.g. step:0.3, sine:0.05,1 '
-                        '(default: '
-                        'the paper\'s 0.2 m step)')
+                        help="a tuned gain and its bounds (repeat); default: the paper's lambda and gamma1")
+    parser.add_argument('--reference', default='',
+                        help="reference spec, e.g. step:0.3, sine:0.05,1 (default: the paper's 0.2 m step)")
     parser.add_argument('--duration', type=float, default=20.0, help='episode length [s]')
     parser.add_argument('--colony', type=int, default=50, help='colony size (food sources = colony / 2)')
     parser.add_argument('--cycles', type=int, default=100, help='ABC cycles')
     parser.add_argument('--limit', type=int, default=0,
                         help='abandonment limit (0: food sources x dimensions)')
     parser.add_argument('--max-evaluations', type=int, default=0, help='strict budget (0: from the cycles)')
-    parser.add_argument('--variant', choices=('abc', 'gabc'), default='abc')
+    parser.add_argument('--variant', choices=('abc', 'gabc'), default='abc',
+                        help='canonical ABC or gbest-guided ABC')
     parser.add_argument('--phi-paper', action='store_true', help="the paper's phi in [0, 1] (eq. 4.1)")
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--evaluator', choices=('model', 'hil'), default='model')
-    parser.add_argument('--dask', default='', help='Dask scheduler address for the model evaluator')
-    parser.add_argument('--parallel', choices=('threads', 'processes'), default='threads')
-    parser.add_argument('--ros', action='store_true', help='send a Tune goal to a running tuner node')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the optimiser and the episodes')
+    parser.add_argument('--evaluator', choices=('model', 'hil'), default='model',
+                        help='model (in-process kernels) or hil (lockstep episodes over ROS; implies --ros)')
+    parser.add_argument('--dask', default='', metavar='tcp://HOST:PORT',
+                        help='run the model evaluator on this Dask scheduler (its workers need this overlay)')
+    parser.add_argument('--parallel', choices=('threads', 'processes'), default='threads',
+                        help='in-process model evaluator: numba threads or a process pool')
+    parser.add_argument('--ros', action='store_true', help='send a Tune goal to a tuner node')
     parser.add_argument('--namespace', default='/ehss', help='namespace of the tuner node (with --ros)')
+    parser.add_argument('--rigs', type=_rigs, default=None, metavar='N|NS,NS',
+                        help='hil: start N rigs (/rig1 .. /rigN) or use the rigs in these namespaces')
+    parser.add_argument('--rig-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='extra parameter for the rigs --rigs N starts (ROS syntax), repeatable')
+    parser.add_argument('--timeout', type=float, default=None, metavar='SECONDS',
+                        help='with --ros: cancel the run if it has not ended after this long')
     parser.add_argument('--out', default='tuner_runs/latest', help='output folder')
     parser.add_argument('--quiet', action='store_true', help='no per-cycle progress lines')
 
@@ -65,14 +103,36 @@ def _bar(done: int, total: int, width: int = 24) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    gains = args.gain or [('lambda', 9.0, 16.0, False), ('gamma1', 1e-10, 1e-7, True)]
+    if args.gain:
+        gains = args.gain
+    else:  # the paper's Table 2 box (lambda, gamma1)
+        from ehss_controller.experiments import TABLE2
+        gains = list(zip(TABLE2.names, TABLE2.lower, TABLE2.upper, TABLE2.log_scale, strict=True))
     names = [g[0] for g in gains]
     lo, hi, logs = [g[1] for g in gains], [g[2] for g in gains], [g[3] for g in gains]
     if args.ros or args.evaluator == 'hil':
+        if args.dask:
+            print('tools/ehss tune: --dask is for the in-process run; a tuner node takes it as its '
+                  'dask_address parameter', file=sys.stderr)
+            return 2
         return _run_ros(args, names, lo, hi, logs)
-    from ehss_tuner.abc import ABC, save_history
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator, reference_text, validate_gains
-    from ehss_tuner.tuner_node import params_yaml
+    if args.rigs is not None:
+        print('tools/ehss tune: --rigs needs --evaluator hil', file=sys.stderr)
+        return 2
+    return _run_local(args, names, lo, hi, logs)
+
+
+# ---------------------------------------------------------------------------------------- in-process
+def _run_local(args, names, lo, hi, logs) -> int:
+    from ehss_tuner.abc import ABC
+    from ehss_tuner.evaluators import (
+        EpisodeError,
+        EpisodeSpec,
+        ModelEvaluator,
+        reference_text,
+        validate_gains,
+    )
+    from ehss_tuner.results import write_results
     why = validate_gains(args.controller, names)
     if why:
         print(f'tools/ehss tune: {why}', file=sys.stderr)
@@ -84,44 +144,223 @@ def run(args: argparse.Namespace) -> int:
                   variant=args.variant, phi_paper=args.phi_paper)
         ev = ModelEvaluator(names, EpisodeSpec(law=args.controller, reference=ref, duration=args.duration,
                                                seed=args.seed),
-                            parallel=args.parallel, dask=args.dask or None)
-    except ValueError as exc:
+                            parallel=args.parallel, dask=args.dask or None,
+                            log=lambda text: print(f'\n{text}', flush=True))
+    except (ValueError, EpisodeError) as exc:
         print(f'tools/ehss tune: {exc}', file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-
-    def progress(rec) -> None:
-        if args.quiet:
-            return
-        g = '  '.join(f'{n}={v:.6g}' for n, v in zip(names, rec.best_x, strict=True))
-        el = time.perf_counter() - t0
-        eta = el / max(rec.evaluations, 1) * (opt.max_evaluations - rec.evaluations)
-        tty = sys.stdout.isatty()
-        print(('\r' if tty else '') + f'{_bar(rec.cycle, opt.max_cycles or 1)} '
-              f'cycle {rec.cycle}/{opt.max_cycles} '
-              f'evals {rec.evaluations}/{opt.max_evaluations} best {rec.best_f:.6g} {g}  {el:.0f} s '
-              f'(eta {eta:.0f} s)', end='' if tty else '\n', flush=True)
-
     try:
-        res = opt.run(ev, callback=progress)
+        res = opt.run(ev, callback=lambda rec: _progress(args, opt, names, rec, t0))
     except KeyboardInterrupt:
         opt.stop('interrupted')
         res = opt.result()
     finally:
         ev.close()
     print()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    save_history(res, out / 'history.json', names)
-    save_history(res, out / 'history.csv', names)
-    if all(math.isfinite(v) for v in res.x):
-        text = params_yaml(args.controller, names, [float(v) for v in res.x], comment=(
-            f'tools/ehss tune: best of {res.evaluations} model evaluations, objective {res.f!r}'))
-        (out / 'params.yaml').write_text(text)
-    print(f'best objective {res.f:.8g} at '
-          + ', '.join(f'{n} = {v:.8g}' for n, v in zip(names, res.x, strict=True))
-          + f' ({res.evaluations} evaluations, {res.cycles} cycles, stop: {res.stop_reason}, '
-          f'{time.perf_counter() - t0:.1f} s)\nwrote {out}/params.yaml, history.json, history.csv')
+    write_results(args.out, res, args.controller, names,
+                  comment=f'tools/ehss tune: best of {res.evaluations} model evaluations, '
+                          f'objective {res.f!r}')
+    where = f'Dask at {args.dask}' if args.dask else 'in-process'
+    best = ', '.join(f'{n} = {v:.8g}' for n, v in zip(names, res.x, strict=True))
+    print(f'best objective {res.f:.8g} at {best}'
+          + f' ({res.evaluations} evaluations {where}, {res.cycles} cycles, stop: {res.stop_reason}, '
+          f'{time.perf_counter() - t0:.1f} s)\nwrote {args.out}/params.yaml, history.json, history.csv')
+    for note in ev.lost:
+        print(f'lost: {note}')
+    return 0
+
+
+def _progress(args, opt, names, rec, t0: float) -> None:
+    if args.quiet:
+        return
+    g = '  '.join(f'{n}={v:.6g}' for n, v in zip(names, rec.best_x, strict=True))
+    el = time.perf_counter() - t0
+    eta = el / max(rec.evaluations, 1) * (opt.max_evaluations - rec.evaluations)
+    tty = sys.stdout.isatty()
+    print(('\r' if tty else '') + f'{_bar(rec.cycle, opt.max_cycles or 1)} '
+          f'cycle {rec.cycle}/{opt.max_cycles} '
+          f'evals {rec.evaluations}/{opt.max_evaluations} best {rec.best_f:.6g} {g}  {el:.0f} s '
+          f'(eta {eta:.0f} s)', end='' if tty else '\n', flush=True)
+
+
+# ---------------------------------------------------------------------------------------- rigs
+def start_rigs(n: int, *, prefix: str = '/rig', params: list[str] = (), log_dir: Path | None = None,
+               composed: bool | None = None) -> tuple[list[str], list]:
+    """Start ``n`` lockstep rigs in ``prefix1`` .. ``prefixN``: one ``ehss_controller rig`` process each (the
+    composed plant + controller) when installed and ``composed`` is not False, else a plant and a controller
+    process.  Returns (namespaces, managed processes)."""
+    from ehss_lab import runtime
+    if composed is None:
+        composed = runtime.executable_path('ehss_controller', 'rig').exists()
+    extra = [a for p in params for a in ('-p', p)]
+    spaces, procs = [f'{prefix}{i + 1}' for i in range(n)], []
+    try:
+        for ns in spaces:
+            ros = ['--ros-args', '-r', f'__ns:={ns}']
+            if composed:
+                procs.append(runtime.start_executable('ehss_controller', 'rig', [*ros, *RIG_PLANT, *extra],
+                                                      lifetime=None, log_dir=log_dir, name=f'rig{ns}'))
+                continue
+            procs.append(runtime.start_executable('ehss_plant', 'plant', [*ros, *RIG_PLANT, *extra],
+                                                  lifetime=None, log_dir=log_dir,
+                                                  name=f'plant{ns.replace("/", "_")}'))
+            procs.append(runtime.start_executable('ehss_controller', 'controller', ros, lifetime=None,
+                                                  log_dir=log_dir, name=f'controller{ns.replace("/", "_")}'))
+    except BaseException:
+        runtime.stop_all(procs)
+        raise
+    return spaces, procs
+
+
+def wait_rigs(context, spaces: list[str], timeout: float = 60.0) -> dict[str, str]:
+    """The rigs of ``spaces`` that are not ready within ``timeout`` s (services up, both nodes said
+    ``ready``): namespace -> reason."""
+    from ehss_tuner.hil import Rig
+    rigs = [Rig(ns, context=context) for ns in spaces]
+    try:
+        end = time.monotonic() + timeout
+        why = {}
+        for r in rigs:
+            left = max(0.1, end - time.monotonic())
+            why[r.name] = r.not_ready(timeout=left, startup=left)
+        return {k: v for k, v in why.items() if v}
+    finally:
+        for r in rigs:
+            r.close()
+
+
+# ---------------------------------------------------------------------------------------- over ROS
+class _Feedback:
+    """Prints the Tune feedback: a line per cycle, a refreshed per-rig line on a terminal, every loss."""
+
+    def __init__(self, args) -> None:
+        self.args, self.tty, self.lost, self.last = args, sys.stdout.isatty(), 0, 0.0
+
+    def __call__(self, msg) -> None:
+        f = msg.feedback
+        for text in list(f.lost)[self.lost:]:
+            print(f'\nlost: {text}', flush=True)
+        self.lost = max(self.lost, len(f.lost))
+        if self.args.quiet:
+            return
+        if f.cycle_end:
+            g = '  '.join(f'{n}={v:.6g}' for n, v in zip(f.gain_names, f.best_gains, strict=True))
+            print(('\r' if self.tty else '') + f'{_bar(f.cycle, self.args.cycles)} cycle {f.cycle} evals '
+                  f'{f.evaluations} best {f.best_objective:.6g} {g}' + ' ' * 20, flush=True)
+        elif self.tty and f.rig_names and time.monotonic() - self.last > 0.25:
+            self.last = time.monotonic()
+            rigs = '  '.join(f'{n} {s} {st}/{ns} ({e} done)' for n, s, st, ns, e in zip(
+                f.rig_names, f.rig_states, f.rig_steps, f.rig_episode_steps, f.rig_episodes, strict=True))
+            print(f'\r  phase {f.phase_done}/{f.phase_size}  {rigs}', end='', flush=True)
+
+
+def _ensure_tuner(node, ac, args, started: list) -> bool:
+    """The tuner's action server answers (a tuner is started when this run started the rigs)."""
+    if ac.wait_for_server(timeout_sec=3.0):
+        return True
+    if not isinstance(args.rigs, int):
+        return ac.wait_for_server(timeout_sec=7.0)
+    from ehss_lab import runtime
+    print(f'starting a tuner node in {args.namespace}', flush=True)
+    argv = ['--ros-args', '-r', f'__ns:={args.namespace}', '-p', 'progress:=false']
+    started.append(runtime.start_executable('ehss_tuner', 'tuner', argv, lifetime=None))
+    return ac.wait_for_server(timeout_sec=60.0)
+
+
+def _goal(args, names, lo, hi, logs, rigs: list[str]):
+    from ehss_msgs.action import Tune
+    return Tune.Goal(controller=args.controller, gain_names=names, lower=lo, upper=hi, log_scale=logs,
+                     reference=args.reference, duration=args.duration, colony_size=args.colony,
+                     max_cycles=args.cycles, limit=args.limit, max_evaluations=args.max_evaluations,
+                     variant=args.variant, phi_paper=args.phi_paper, seed=args.seed, evaluator=args.evaluator,
+                     output_dir=str(Path(args.out).resolve()), rigs=rigs)
+
+
+def _wait_result(node, ac, rf, timeout: float | None) -> str:
+    """Spin until the result arrives: '' when it did, else why not (the tuner went away, the time is up)."""
+    import rclpy
+    end = None if timeout is None else time.monotonic() + timeout
+    gone = None
+    while not rf.done():
+        rclpy.spin_until_future_complete(node, rf, timeout_sec=1.0)
+        if end is not None and time.monotonic() > end:
+            return f'no result within --timeout {timeout:g} s'
+        gone = None if ac.server_is_ready() else (gone or time.monotonic())
+        if gone is not None and time.monotonic() - gone > 10.0:
+            return 'the tuner node went away'
+    return ''
+
+
+def _goal_handle(node, ac, goal, args):
+    """Send the goal; its handle once accepted, else None (said on stderr).
+
+    A tuner started a moment ago may not yet have discovered this client's response reader, and Fast DDS
+    then drops the goal's response (the tuner logs "failed to send response (timeout)") although the goal
+    runs.  The goal's id is ours, so without a response after ``GOAL_RESPONSE_S`` the handle is built
+    from it: asking for the result of a goal the tuner never received answers STATUS_UNKNOWN at once."""
+    import uuid
+
+    import rclpy
+    from rclpy.action.client import ClientGoalHandle
+    from unique_identifier_msgs.msg import UUID
+
+    from ehss_msgs.action import Tune
+    goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+    fut = ac.send_goal_async(goal, feedback_callback=_Feedback(args), goal_uuid=goal_id)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=GOAL_RESPONSE_S)
+    if fut.done():
+        gh = fut.result()
+        if gh is not None and gh.accepted:
+            return gh
+        print('tools/ehss tune: the tuner refused the goal', file=sys.stderr)
+        return None
+    print(f'tools/ehss tune: no answer to the goal within {GOAL_RESPONSE_S:g} s; asking the tuner for its '
+          'result', flush=True)
+    return ClientGoalHandle(ac, goal_id, Tune.Impl.SendGoalService.Response(accepted=True))
+
+
+def _send(node, ac, goal, args):
+    """Send the goal, print feedback, cancel on Ctrl-C or at --timeout; returns the result message."""
+    import rclpy
+    from action_msgs.msg import GoalStatus
+    gh = _goal_handle(node, ac, goal, args)
+    if gh is None:
+        return None
+    rf = gh.get_result_async()
+    try:
+        why = _wait_result(node, ac, rf, args.timeout)
+    except KeyboardInterrupt:
+        why = 'interrupted'
+    if why:
+        print(f'\n{why}: cancelling ...', flush=True)
+        cf = gh.cancel_goal_async()
+        rclpy.spin_until_future_complete(node, cf, timeout_sec=10)
+        rclpy.spin_until_future_complete(node, rf, timeout_sec=60)
+    if not rf.done():
+        return None
+    if rf.result().status == GoalStatus.STATUS_UNKNOWN:
+        print('tools/ehss tune: the tuner does not know the goal (it never arrived)', file=sys.stderr)
+        rclpy.spin_until_future_complete(node, gh.cancel_goal_async(), timeout_sec=5)  # should it arrive late
+        return None
+    return rf.result().result
+
+
+def _report(r) -> int:
+    from ehss_msgs.msg import Result
+    if r is None:
+        print('tools/ehss tune: no result from the tuner', file=sys.stderr)
+        return 1
+    for text in r.lost:
+        print(f'lost: {text}')
+    if r.result.result != Result.RESULT_OK:
+        print(f'tools/ehss tune: {r.result.error_message}', file=sys.stderr)
+        return 1
+    print(f'\nbest objective {r.best_objective:.8g} at ' + ', '.join(
+        f'{n} = {v:.8g}' for n, v in zip(r.gain_names, r.best_gains, strict=True))
+        + f'; confirmed (HIL) {r.confirmed_objective:.8g}\nparams {r.params_file}\nhistory {r.history_file}'
+        + (f'\nconfirmation bag {r.record_path}' if r.record_path else '')
+        + (f'\nnote: {r.result.error_message}' if r.result.error_message else ''))
     return 0
 
 
@@ -130,50 +369,29 @@ def _run_ros(args, names, lo, hi, logs) -> int:
     from rclpy.action import ActionClient
     from rclpy.node import Node
 
+    from ehss_lab import runtime
     from ehss_msgs.action import Tune
+    started: list = []
     rclpy.init()
     node = Node('ehss_tune_cli')
     try:
+        rigs = list(args.rigs) if isinstance(args.rigs, list) else []
+        if isinstance(args.rigs, int):
+            rigs, procs = start_rigs(args.rigs, params=args.rig_param)
+            started += procs
+            print(f'started {len(rigs)} rig(s): {", ".join(rigs)}', flush=True)
+        missing = wait_rigs(node.context, rigs) if rigs else []
+        if missing:
+            print('tools/ehss tune: rig(s) not ready: '
+                  + '; '.join(f'{ns}: {why}' for ns, why in missing.items()), file=sys.stderr)
+            return 3
         ac = ActionClient(node, Tune, f'{args.namespace.rstrip("/")}/ehss_tuner/tune')
-        if not ac.wait_for_server(timeout_sec=10.0):
+        if not _ensure_tuner(node, ac, args, started):
             print(f'tools/ehss tune: no tuner node at {args.namespace} (ros2 run ehss_tuner tuner)',
                   file=sys.stderr)
             return 3
-        goal = Tune.Goal(controller=args.controller, gain_names=names, lower=lo, upper=hi, log_scale=logs,
-                         reference=args.reference, duration=args.duration, colony_size=args.colony,
-                         max_cycles=args.cycles, limit=args.limit, max_evaluations=args.max_evaluations,
-                         variant=args.variant, phi_paper=args.phi_paper, seed=args.seed,
-                         evaluator=args.evaluator, output_dir=str(Path(args.out).resolve()))
-
-        def fb(msg) -> None:
-            f = msg.feedback
-            if not args.quiet:
-                g = '  '.join(f'{n}={v:.6g}' for n, v in zip(f.gain_names, f.best_gains, strict=True))
-                print(f'{_bar(f.cycle, args.cycles)} cycle {f.cycle} evals {f.evaluations} best '
-                      f'{f.best_objective:.6g} {g}', flush=True)
-
-        fut = ac.send_goal_async(goal, feedback_callback=fb)
-        rclpy.spin_until_future_complete(node, fut)
-        gh = fut.result()
-        rf = gh.get_result_async()
-        try:
-            rclpy.spin_until_future_complete(node, rf)
-        except KeyboardInterrupt:
-            print('cancelling ...', flush=True)
-            cf = gh.cancel_goal_async()
-            rclpy.spin_until_future_complete(node, cf, timeout_sec=10)
-            rclpy.spin_until_future_complete(node, rf, timeout_sec=60)
-        r = rf.result().result
-        if r.result.result != 1:
-            print(f'tools/ehss tune: {r.result.error_message}', file=sys.stderr)
-            return 1
-        print(f'best objective {r.best_objective:.8g} at ' + ', '.join(
-            f'{n} = {v:.8g}' for n, v in zip(r.gain_names, r.best_gains, strict=True))
-            + f'; confirmed (HIL) {r.confirmed_objective:.8g}\nparams {r.params_file}'
-            + f'\nhistory {r.history_file}'
-            + (f'\nconfirmation bag {r.record_path}' if r.record_path else '')
-            + (f'\nnote: {r.result.error_message}' if r.result.error_message else ''))
-        return 0
+        return _report(_send(node, ac, _goal(args, names, lo, hi, logs, rigs), args))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+        runtime.stop_all(reversed(started))

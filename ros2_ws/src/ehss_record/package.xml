@@ -8,9 +8,17 @@
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ehss_msgs</exec_depend>
+  <exec_depend>ehss_common</exec_depend>
   <exec_depend>ehss_plant</exec_depend>
+  <exec_depend>ehss_controller</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>

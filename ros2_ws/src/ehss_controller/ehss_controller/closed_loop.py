@@ -22,6 +22,7 @@ from ehss_plant.model import PlantParams, measure, plant_tick
 from ehss_plant.scenario import draw_streams
 
 from . import laws
+from .experiments import paper_step_plant  # noqa: F401 - the paper's first experiment, re-exported
 from .laws.common import C_U_PREV
 from .reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate
 
@@ -71,71 +72,93 @@ class Traces:
                       self.current_limit, dict(self.meta))
 
 
+@numba.njit(cache=True)
+def _blank_from(m: int, k0: int, pos: np.ndarray, vel: np.ndarray, prs: np.ndarray, U: np.ndarray,
+                UU: np.ndarray, EST: np.ndarray, rec_est: bool) -> None:
+    """NaN in episode m's traces from sample k0 on (after a divergence)."""
+    pos[m, k0:] = math.nan
+    vel[m, k0:] = math.nan
+    prs[m, k0:] = math.nan
+    U[m, k0:] = math.nan
+    UU[m, k0:] = math.nan
+    if rec_est:
+        EST[m, k0:, :] = math.nan
+
+
+@numba.njit(cache=True)
+def _delayed(ring: np.ndarray, k: int, u: float, delay: int) -> float:
+    """The command that reaches the valve at tick k: the one answering state k - delay (``ring`` holds the
+    held command of the last delay + 1 ticks, primed with the initial command)."""
+    if delay == 0:
+        return u
+    ring[k % (delay + 1)] = u
+    return ring[(k + 1) % (delay + 1)]
+
+
+@numba.njit(cache=True)
+def _alive(x: np.ndarray) -> bool:
+    return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2]) \
+        and abs(x[2]) <= DIVERGENCE_POSITION
+
+
+@numba.njit(cache=True)
+def _episode(m: int, law: int, g: np.ndarray, cs: np.ndarray, nominal: np.ndarray, p: np.ndarray,
+             x0: np.ndarray, ref: np.ndarray, D: np.ndarray, noise: np.ndarray, ratio: int, dt: float,
+             slots: np.ndarray, pos: np.ndarray, vel: np.ndarray, prs: np.ndarray, U: np.ndarray,
+             UU: np.ndarray, EST: np.ndarray, rec_est: bool, delay: int) -> bool:
+    """Episode m into row m of the traces; returns True if it diverged (its trace is NaN from there)."""
+    n1 = ref.shape[0]
+    nn = noise.shape[1]
+    nd = D.shape[1]
+    x = x0.copy()
+    meas = np.empty(3)
+    u = cs[C_U_PREV]
+    uu = u
+    ring = np.full(delay + 1, u)   # commands in flight (transport delay of ``delay`` plant ticks)
+    for k in range(n1):
+        meas[0], meas[1], meas[2] = measure(x, noise[m, k % nn], p)
+        if k % ratio == 0:
+            u, uu = laws.control_step(law, meas, ref[k], g, cs, nominal, dt * ratio)
+        u_apply = _delayed(ring, k, u, delay)
+        pos[m, k] = meas[0]
+        vel[m, k] = meas[1]
+        prs[m, k] = meas[2]
+        U[m, k] = u
+        UU[m, k] = uu
+        if rec_est:
+            for j in range(slots.shape[0]):
+                EST[m, k, j] = cs[slots[j]]
+        if k + 1 < n1:
+            x = plant_tick(x, u_apply, k * dt, p, D[m, k % nd])
+            if not _alive(x):
+                _blank_from(m, k + 1, pos, vel, prs, U, UU, EST, rec_est)
+                return True
+    return False
+
+
 @numba.njit(cache=True, parallel=True)
 def _run_batch(law: int, G: np.ndarray, C0: np.ndarray, nominal: np.ndarray, p: np.ndarray, x0: np.ndarray,
                ref: np.ndarray, D: np.ndarray, noise: np.ndarray, ratio: int, dt: float, slots: np.ndarray,
                pos: np.ndarray, vel: np.ndarray, prs: np.ndarray, U: np.ndarray, UU: np.ndarray,
                EST: np.ndarray, div: np.ndarray, rec_est: bool, delay: int) -> None:
-    n_ep = G.shape[0]
-    n1 = ref.shape[0]
-    nn = noise.shape[1]
-    nd = D.shape[1]
-    dtc = dt * ratio
-    for m in numba.prange(n_ep):
-        x = x0.copy()
-        cs = C0[m].copy()
-        g = G[m].copy()
-        meas = np.empty(3)
-        u = cs[C_U_PREV]
-        uu = u
-        ring = np.full(delay + 1, u)   # commands in flight (transport delay of `delay` control periods)
-        n_ctl = 0
-        u_apply = u
-        dead = False
-        for k in range(n1):
-            if dead:
-                pos[m, k] = math.nan
-                vel[m, k] = math.nan
-                prs[m, k] = math.nan
-                U[m, k] = math.nan
-                UU[m, k] = math.nan
-                if rec_est:
-                    for j in range(slots.shape[0]):
-                        EST[m, k, j] = math.nan
-                continue
-            a, b, c = measure(x, noise[m, k % nn], p)
-            meas[0] = a
-            meas[1] = b
-            meas[2] = c
-            if k % ratio == 0:
-                u, uu = laws.control_step(law, meas, ref[k], g, cs, nominal, dtc)
-                ring[n_ctl % (delay + 1)] = u
-                n_ctl += 1
-                u_apply = ring[n_ctl % (delay + 1)] if delay > 0 else u
-            pos[m, k] = a
-            vel[m, k] = b
-            prs[m, k] = c
-            U[m, k] = u
-            UU[m, k] = uu
-            if rec_est:
-                for j in range(slots.shape[0]):
-                    EST[m, k, j] = cs[slots[j]]
-            if k + 1 < n1:
-                x = plant_tick(x, u_apply, k * dt, p, D[m, k % nd])
-                if not (math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])) \
-                        or abs(x[2]) > 100.0:
-                    dead = True
-                    div[m] = True
+    """N closed-loop episodes (prange); ``delay``: command transport delay in plant ticks."""
+    for m in numba.prange(G.shape[0]):
+        div[m] = _episode(m, law, G[m].copy(), C0[m].copy(), nominal, p, x0, ref, D, noise, ratio, dt, slots,
+                          pos, vel, prs, U, UU, EST, rec_est, delay)
 
 
 def _refresh_jit_cache() -> None:
+    """Flush the cached kernels of this module (``_run_batch`` and the episode loop it calls, which inline
+    the plant tick and every law) when this file, the plant model or a law changed."""
+    import sys
+
     import ehss_plant.model as plant_model
 
     from . import _jitcache
 
     here = Path(__file__).resolve()
     deps = [here, Path(plant_model.__file__), *(here.parent / 'laws').glob('*.py')]
-    _jitcache.refresh([_run_batch], deps, 'closed_loop')
+    _jitcache.refresh(_jitcache.jitted_in(sys.modules[__name__]), deps, 'closed_loop')
 
 
 _refresh_jit_cache()
@@ -151,27 +174,10 @@ def _plant_for_rate(plant: PlantParams, control_rate_hz: float) -> tuple[PlantPa
     return plant, ratio
 
 
-def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None = None,
-                   reference: ReferenceSpec | str | None = None, duration: float = 20.0,
-                   control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
-                   nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
-                   cstate0: np.ndarray | None = None, n_episodes: int | None = None,
-                   record_estimates: bool = True, command_delay: int = 0) -> Traces:
-    """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
-
-    gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
-    plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
-    pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
-    (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
-    (scenario random streams) or one for all. record_estimates=False skips the (N, n+1, E) estimate traces
-    (``Traces.estimates`` is then (N, 0, E)): less memory traffic for the tuner. command_delay: transport
-    delay of the command in control periods (0 = lockstep; 1 = what a realtime plant that applies the latest
-    command at its next tick sees); ``Traces.u`` stays the command as computed. Returns ``Traces`` at the
-    plant tick."""
-    lid = laws.law_id(law)
-    name = laws.law_name(lid)
+def _episode_rows(name: str, gains, seeds, n_episodes: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(N, G) gain rows and (N,) seeds of a batch, broadcast from one row / one seed where given so."""
     if gains is None or isinstance(gains, dict):
-        G = laws.gain_vector(lid, gains)[None, :]
+        G = laws.gain_vector(name, gains)[None, :]
     else:
         G = np.atleast_2d(np.asarray(gains, dtype=np.float64))
     if G.shape[1] != len(laws.GAIN_TABLE[name]):
@@ -182,11 +188,58 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
         G = np.repeat(G, n_ep, axis=0)
     if seeds_arr.size == 1 and n_ep > 1:
         seeds_arr = np.repeat(seeds_arr, n_ep)
-    if int(command_delay) < 0:
-        raise ValueError('command_delay must be >= 0 control periods')
     if G.shape[0] != n_ep or seeds_arr.size != n_ep:
         raise ValueError(f'gains ({G.shape[0]}) and seeds ({seeds_arr.size}) must have one row per episode')
-    G = np.ascontiguousarray(G)
+    return np.ascontiguousarray(G), seeds_arr
+
+
+def _delay_ticks(value) -> int:
+    delay = int(value)
+    if delay != value or delay < 0:
+        raise ValueError(f'command_delay_ticks must be an integer >= 0 (plant ticks), got {value!r}')
+    return delay
+
+
+def _random_streams(plant: PlantParams, n: int, seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode: random-disturbance samples D (N, n or 1) and sensor-noise draws (N, n+1 or 1, 3)."""
+    n_ep = seeds.size
+    noise_on = plant.noise_position > 0 or plant.noise_velocity > 0 or plant.noise_pressure > 0
+    rand_on = plant.disturbance == 'random' and plant.dist_amplitude != 0.0
+    D = np.zeros((n_ep, n if rand_on else 1))
+    noise = np.zeros((n_ep, n + 1 if noise_on else 1, 3))
+    if noise_on or rand_on:
+        for m in range(n_ep):
+            st = draw_streams(plant, n, int(seeds[m]))
+            if rand_on:
+                D[m] = st.d_rand
+            if noise_on:
+                noise[m] = st.noise
+    return D, noise
+
+
+def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None = None,
+                   reference: ReferenceSpec | str | None = None, duration: float = 20.0,
+                   control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
+                   nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
+                   cstate0: np.ndarray | None = None, n_episodes: int | None = None,
+                   record_estimates: bool = True, command_delay_ticks: int = 0) -> Traces:
+    """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
+
+    gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
+    plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
+    pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
+    (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
+    (scenario random streams) or one for all. record_estimates=False skips the (N, n+1, E) estimate traces
+    (``Traces.estimates`` is then (N, 0, E)): less memory traffic for the tuner. command_delay_ticks:
+    transport delay of the command in plant ticks, as the plant node's lockstep parameter of the same
+    name: the command answering state k is applied over tick k + delay (0 = lockstep without delay; a
+    realtime run whose answers miss the next deadline sees 1-2). ``Traces.u`` stays the command as
+    computed, ``Traces.meta`` records the delay. Returns ``Traces`` at the plant tick."""
+    lid = laws.law_id(law)
+    name = laws.law_name(lid)
+    G, seeds_arr = _episode_rows(name, gains, seeds, n_episodes)
+    n_ep = G.shape[0]
+    delay = _delay_ticks(command_delay_ticks)
     plant = plant or PlantParams()
     plant, ratio = _plant_for_rate(plant, control_rate_hz)
     p = plant.pack()
@@ -198,17 +251,7 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
     t = np.arange(n + 1) * plant.dt
     ref4 = evaluate(spec, t)
     ref = np.ascontiguousarray(ref4.T)
-    noise_on = plant.noise_position > 0 or plant.noise_velocity > 0 or plant.noise_pressure > 0
-    rand_on = plant.disturbance == 'random' and plant.dist_amplitude != 0.0
-    D = np.zeros((n_ep, n if rand_on else 1))
-    noise = np.zeros((n_ep, n + 1 if noise_on else 1, 3))
-    if noise_on or rand_on:
-        for m in range(n_ep):
-            st = draw_streams(plant, n, int(seeds_arr[m]))
-            if rand_on:
-                D[m] = st.d_rand
-            if noise_on:
-                noise[m] = st.noise
+    D, noise = _random_streams(plant, n, seeds_arr)
     C0 = np.zeros((n_ep, laws.CSTATE_SIZE)) if cstate0 is None else np.ascontiguousarray(
         np.broadcast_to(np.asarray(cstate0, dtype=np.float64), (n_ep, laws.CSTATE_SIZE)))
     slots = np.array(laws.ESTIMATE_SLOTS[name], dtype=np.int64)
@@ -217,12 +260,13 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
     EST = np.empty((n_ep, n + 1 if record_estimates else 0, slots.size))
     div = np.zeros(n_ep, dtype=np.bool_)
     _run_batch(lid, G, C0, nominal, p, plant.initial_state(), ref, D, noise, ratio, plant.dt, slots,
-               pos, vel, prs, U, UU, EST, div, bool(record_estimates), int(command_delay))
+               pos, vel, prs, U, UU, EST, div, bool(record_estimates), delay)
     lim = float(nominal[laws.common.N_UMAX])
     sat = (np.abs(UU) > lim) if lim > 0 else np.zeros(shape, dtype=bool)
     return Traces(t, ref4, pos, vel, prs, U, UU, sat, EST, laws.ESTIMATE_NAMES[name], div, name, G,
                   float(control_rate_hz), plant.dt, ratio, lim,
-                  {'reference': str(spec), 'duration': float(duration), 'seeds': seeds_arr.tolist()})
+                  {'reference': str(spec), 'duration': float(duration), 'seeds': seeds_arr.tolist(),
+                   'command_delay_ticks': delay})
 
 
 def simulate(law: str | int, gains: np.ndarray | dict | None = None, plant: PlantParams | None = None,
@@ -232,9 +276,3 @@ def simulate(law: str | int, gains: np.ndarray | dict | None = None, plant: Plan
     return simulate_batch(law, gains, plant, reference, duration, control_rate_hz, seed, **kw)
 
 
-def paper_step_plant(**changes) -> PlantParams:
-    """The plant of the paper's experiments: Table 1 with the constant velocity disturbance d = 0.1 m/s
-    (section 5); other fields (e.g. ``contact``) at the ``PlantParams`` defaults unless changed."""
-    base = dict(disturbance='constant', dist_amplitude=0.1)
-    base.update(changes)
-    return PlantParams(**base)

@@ -100,33 +100,41 @@ class ReferenceSpec:
         name = name.strip()
         if name not in PROFILES:
             raise ValueError(f'unknown reference profile {name!r}; expected one of {PROFILES}')
-        if name == 'csv':
-            args: dict = {}
-            for pos, tok in enumerate(t.strip() for t in rest.split(',') if t.strip()):
-                k, eq, v = (x.strip() for x in tok.partition('='))
-                if not eq:
-                    k, v = ('path', tok) if pos == 0 else ('column', tok)
-                if k not in ('path', 'column'):
-                    raise ValueError(f"profile 'csv' has no argument {k!r}; known: ['path', 'column']")
-                args[k] = v if k == 'path' else int(v)
-            return cls(name, args)
-        names = [k for k, _ in PROFILE_ARGS[name]]
-        args = {}
-        tokens = [t.strip() for t in rest.split(',') if t.strip()] if rest.strip() else []
-        for pos, tok in enumerate(tokens):
-            if '=' in tok:
-                k, v = (x.strip() for x in tok.split('=', 1))
-            else:
-                if pos >= len(names):
-                    raise ValueError(f'too many arguments for profile {name!r}: {text!r}')
-                k, v = names[pos], tok
-            if k not in names:
-                raise ValueError(f'profile {name!r} has no argument {k!r}; known: {names}')
-            try:
-                args[k] = tuple(float(x) for x in v.split(';') if x) if k == 'omegas' else float(v)
-            except ValueError as exc:
-                raise ValueError(f'bad number {v!r} for {name}.{k}') from exc
-        return cls(name, args)
+        return cls(name, _csv_args(rest) if name == 'csv' else _profile_args(name, rest, text))
+
+
+def _csv_args(rest: str) -> dict:
+    """Arguments of ``csv:PATH[,COLUMN]`` (or ``path=..., column=...``)."""
+    args: dict = {}
+    for pos, tok in enumerate(t.strip() for t in rest.split(',') if t.strip()):
+        k, eq, v = (x.strip() for x in tok.partition('='))
+        if not eq:
+            k, v = ('path', tok) if pos == 0 else ('column', tok)
+        if k not in ('path', 'column'):
+            raise ValueError(f"profile 'csv' has no argument {k!r}; known: ['path', 'column']")
+        args[k] = v if k == 'path' else int(v)
+    return args
+
+
+def _profile_args(name: str, rest: str, text: str) -> dict:
+    """Numeric arguments of an analytic profile, positional or ``key=value``."""
+    names = [k for k, _ in PROFILE_ARGS[name]]
+    args: dict = {}
+    tokens = [t.strip() for t in rest.split(',') if t.strip()] if rest.strip() else []
+    for pos, tok in enumerate(tokens):
+        if '=' in tok:
+            k, v = (x.strip() for x in tok.split('=', 1))
+        else:
+            if pos >= len(names):
+                raise ValueError(f'too many arguments for profile {name!r}: {text!r}')
+            k, v = names[pos], tok
+        if k not in names:
+            raise ValueError(f'profile {name!r} has no argument {k!r}; known: {names}')
+        try:
+            args[k] = tuple(float(x) for x in v.split(';') if x) if k == 'omegas' else float(v)
+        except ValueError as exc:
+            raise ValueError(f'bad number {v!r} for {name}.{k}') from exc
+    return args
 
 
 #: the paper's four reference experiments (section 5)
@@ -170,64 +178,80 @@ def _load_csv(path: str, column: int):
 _CSV_CACHE: dict[tuple[str, int, float], tuple] = {}
 
 
+def _step(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    out[0] = np.where(t >= float(a['t0']), float(a['amplitude']), 0.0)
+
+
+def _smooth_step(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    rise = float(a['rise'])
+    s = _smoothstep7((t - float(a['t0'])) / rise)
+    amp = float(a['amplitude'])
+    for j in range(4):
+        out[j] = amp * s[j] / rise**j
+
+
+def _sine(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    amp, w, ph = float(a['amplitude']), float(a['omega']), float(a['phase'])
+    arg = w * t + ph
+    out[0] = amp * np.sin(arg)
+    out[1] = amp * w * np.cos(arg)
+    out[2] = -amp * w**2 * np.sin(arg)
+    out[3] = -amp * w**3 * np.cos(arg)
+
+
+def _multisine(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    amp = float(a['amplitude'])
+    for w in a['omegas']:
+        w = float(w)
+        out[0] += amp * np.sin(w * t)
+        out[1] += amp * w * np.cos(w * t)
+        out[2] += -amp * w**2 * np.sin(w * t)
+        out[3] += -amp * w**3 * np.cos(w * t)
+
+
+def _chirp(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    amp, f0, f1, T = float(a['amplitude']), float(a['f0']), float(a['f1']), float(a['T'])
+    kk = (f1 - f0) / T
+    tc = np.clip(t, 0.0, None)
+    before = tc <= T
+    # phase and its derivatives: linear chirp up to T, then constant frequency f1
+    ph = np.where(before, 2 * np.pi * (f0 * tc + 0.5 * kk * tc**2),
+                  2 * np.pi * (f0 * T + 0.5 * kk * T**2 + f1 * (tc - T)))
+    ph1 = np.where(before, 2 * np.pi * (f0 + kk * tc), 2 * np.pi * f1)
+    ph2 = np.where(before, 2 * np.pi * kk, 0.0)
+    sn, cs = np.sin(ph), np.cos(ph)
+    out[0] = amp * sn
+    out[1] = amp * cs * ph1
+    out[2] = amp * (-sn * ph1**2 + cs * ph2)
+    out[3] = amp * (-cs * ph1**3 - 3 * sn * ph1 * ph2)
+    out[:, t < 0.0] = 0.0
+
+
+def _csv(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    path = Path(str(a['path']))
+    key = (str(a['path']), int(a['column']), path.stat().st_mtime if path.exists() else 0.0)
+    if key not in _CSV_CACHE:
+        _CSV_CACHE[key] = _load_csv(str(a['path']), int(a['column']))
+    spline, t_first, t_last = _CSV_CACHE[key]
+    tc = np.clip(t, t_first, t_last)
+    inside = (t >= t_first) & (t <= t_last)
+    out[0] = spline(tc)
+    for j in range(1, 4):
+        out[j] = np.where(inside, spline(tc, j), 0.0)
+
+
+_EVALUATORS = {'step': _step, 'smooth_step': _smooth_step, 'sine': _sine, 'multisine': _multisine,
+               'chirp': _chirp, 'csv': _csv}
+
+
 def evaluate(spec: ReferenceSpec | str, t: np.ndarray | float) -> np.ndarray:
     """Reference and derivatives at times ``t`` [s]: array (4, n) = [r m, r_dot m/s, r_ddot m/s^2,
     r_dddot m/s^3] (n = t.size; a scalar t gives (4, 1))."""
     if isinstance(spec, str):
         spec = ReferenceSpec.parse(spec)
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-    a = spec.full_args()
     out = np.zeros((4, t.size))
-    if spec.name == 'step':
-        out[0] = np.where(t >= float(a['t0']), float(a['amplitude']), 0.0)
-    elif spec.name == 'smooth_step':
-        rise = float(a['rise'])
-        s = _smoothstep7((t - float(a['t0'])) / rise)
-        amp = float(a['amplitude'])
-        for j in range(4):
-            out[j] = amp * s[j] / rise**j
-    elif spec.name == 'sine':
-        amp, w, ph = float(a['amplitude']), float(a['omega']), float(a['phase'])
-        arg = w * t + ph
-        out[0] = amp * np.sin(arg)
-        out[1] = amp * w * np.cos(arg)
-        out[2] = -amp * w**2 * np.sin(arg)
-        out[3] = -amp * w**3 * np.cos(arg)
-    elif spec.name == 'multisine':
-        amp = float(a['amplitude'])
-        for w in a['omegas']:
-            w = float(w)
-            out[0] += amp * np.sin(w * t)
-            out[1] += amp * w * np.cos(w * t)
-            out[2] += -amp * w**2 * np.sin(w * t)
-            out[3] += -amp * w**3 * np.cos(w * t)
-    elif spec.name == 'chirp':
-        amp, f0, f1, T = float(a['amplitude']), float(a['f0']), float(a['f1']), float(a['T'])
-        kk = (f1 - f0) / T
-        tc = np.clip(t, 0.0, None)
-        before = tc <= T
-        # phase and its derivatives: linear chirp up to T, then constant frequency f1
-        ph = np.where(before, 2 * np.pi * (f0 * tc + 0.5 * kk * tc**2),
-                      2 * np.pi * (f0 * T + 0.5 * kk * T**2 + f1 * (tc - T)))
-        ph1 = np.where(before, 2 * np.pi * (f0 + kk * tc), 2 * np.pi * f1)
-        ph2 = np.where(before, 2 * np.pi * kk, 0.0)
-        sn, cs = np.sin(ph), np.cos(ph)
-        out[0] = amp * sn
-        out[1] = amp * cs * ph1
-        out[2] = amp * (-sn * ph1**2 + cs * ph2)
-        out[3] = amp * (-cs * ph1**3 - 3 * sn * ph1 * ph2)
-        out[:, t < 0.0] = 0.0
-    elif spec.name == 'csv':
-        key = (str(a['path']), int(a['column']), Path(str(a['path'])).stat().st_mtime
-               if Path(str(a['path'])).exists() else 0.0)
-        if key not in _CSV_CACHE:
-            _CSV_CACHE[key] = _load_csv(str(a['path']), int(a['column']))
-        spline, t_first, t_last = _CSV_CACHE[key]
-        tc = np.clip(t, t_first, t_last)
-        inside = (t >= t_first) & (t <= t_last)
-        out[0] = spline(tc)
-        for j in range(1, 4):
-            out[j] = np.where(inside, spline(tc, j), 0.0)
+    _EVALUATORS[spec.name](spec.full_args(), t, out)
     return out
 
 

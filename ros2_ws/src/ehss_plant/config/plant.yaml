@@ -1,69 +1,75 @@
-# ehss_plant parameters with their defaults (docs/plant.md). Use:
-#   ros2 run ehss_plant plant --ros-args --params-file config/plant.yaml
-# Names are relative to the node; the wildcard matches any namespace (/ehss, /rig2, ...).
+# ehss_plant parameters with their defaults (generated from ehss_plant.param_specs.TABLE; docs/plant.md).
+# Use:  ros2 run ehss_plant plant --ros-args --params-file config/plant.yaml
+# Names are relative to the node; /**/ehss_plant matches the node in any namespace (/ehss, /rig2, ...).
 /**/ehss_plant:
   ros__parameters:
-    # --- plant model (Table 1, eq. 3.1) and scenario (all scenario options off)
-    B: 2200000000.0  # bulk modulus B [Pa] (Table 1)
-    Vt: 0.001  # total chamber volume Vt [m^3] (Table 1)
-    S: 0.0015  # piston area S [m^2] (Table 1)
-    mt: 70.0  # moving mass mt [kg] (Table 1)
-    k: 5.12e-05  # valve flow gain k [m^3 s^-1 A^-1 Pa^-1/2] (Table 1)
-    alpha: 4.1816e-12  # valve leakage alpha [m^3 s^-1 Pa^-1] (Table 1)
-    gamma: 8571.0  # leakage current factor gamma [1/A] (Table 1)
-    b0: 590.0  # nominal viscous damping b0 [N s/m] (Table 1)
-    kl: 12500.0  # load spring stiffness kl [N/m] (Table 1)
-    dkl: 2500.0  # stiffness uncertainty dkl [N/m] (Table 1)
-    Ps: 30000000.0  # supply pressure Ps [Pa] (Table 1); Pd = Ps - Pr
-    Pr: 100000.0  # return pressure Pr [Pa] (Table 1)
+    B: 2200000000.0  # bulk modulus B (Table 1) [Pa] (in [1e+06, 1e+11])
+    Vt: 0.001  # total chamber volume Vt (Table 1) [m^3] (in [1e-06, 1])
+    S: 0.0015  # piston area S (Table 1) [m^2] (in [1e-06, 1])
+    mt: 70.0  # moving mass mt (Table 1) [kg] (in [0.001, 100000])
+    k: 5.12e-05  # valve flow gain k (Table 1) [m^3 s^-1 A^-1 Pa^-1/2] (in [0, 1])
+    alpha: 4.1816e-12  # valve leakage alpha (Table 1) [m^3 s^-1 Pa^-1] (in [0, 1e-06])
+    gamma: 8571.0  # leakage current factor gamma (Table 1) [1/A] (in [0, 1e+07])
+    b0: 590.0  # nominal viscous damping b0 (Table 1) [N s/m] (in [0, 1e+07])
+    kl: 12500.0  # load spring stiffness kl (Table 1) [N/m] (in [0, 1e+09])
+    dkl: 2500.0  # stiffness uncertainty dkl (Table 1) [N/m] (in [-1e+09, 1e+09])
+    Ps: 30000000.0  # supply pressure Ps (Table 1); Pd = Ps - Pr [Pa] (in [100000, 1e+09])
+    Pr: 100000.0  # return pressure Pr (Table 1) [Pa] (in [0, 1e+08])
     contact: true  # include the vibrator-ground term theta . phi(xi) in beta (eq. 3.1)
-    theta: [100000.0, 1000.0, 1.0e-11]  # theta of eq. (3.1) for (xi1^2, xi2^2, xi3^2): [N/m^3, N s^2/m^3, N/(m Pa^2)]
-    F_max: 10.0  # bound of delta_f in b = b0 + delta_f [N s/m] (eq. 3.2)
-    v_ref: 0.01  # velocity scale of delta_f = F_max tanh((xi2/v_ref)^2) [m/s]
-    dt: 0.001  # control tick [s] (start-up only)
-    n_sub: 3  # RK4 sub-steps per control tick
-    disturbance: 'none'  # velocity-level disturbance d(t) profile
-    dist_amplitude: 0.0  # disturbance amplitude [m/s] (random: bound)
-    dist_t0: 0.0  # disturbance onset [s] (step time; sine/random start)
-    dist_freq: 1.0  # sine frequency [Hz]; random: sample rate [Hz], 0 = every tick
-    dist_phase: 0.0  # sine phase [rad]
-    temperature: 'none'  # temperature profile driving B and b0 drift
-    temp_delta: 0.0  # temperature change amplitude [K]
-    temp_t0: 0.0  # temperature profile start [s]
-    temp_tau: 10.0  # ramp duration / sine period of the temperature profile [s]
-    bulk_tempco: -0.005  # relative bulk-modulus change per kelvin [1/K]
-    damping_tempco: -0.01  # relative damping (b0) change per kelvin [1/K]
-    dkl_step: 0.0  # stiffness added at dkl_step_time [N/m] (0 = off)
-    dkl_step_time: 0.0  # time of the stiffness change [s]
-    current_limit: 0.0  # valve current limit |u| [A] (0 = off)
-    spool_tau: 0.0  # first-order spool/current time constant [s] (0 = off)
-    noise_position: 0.0  # position sensor noise std [m]
-    noise_velocity: 0.0  # velocity sensor noise std [m/s]
-    noise_pressure: 0.0  # pressure sensor noise std [Pa]
-    init_position: 0.0  # initial position x3 [m] (reset)
-    init_velocity: 0.0  # initial velocity x2 [m/s] (reset)
-    init_pressure: 0.0  # initial load pressure x1 [Pa] (reset), |x1| < Pd
-    init_current: 0.0  # initial valve current x4 [A] (reset)
-    seed: 0  # seed of the random disturbance and sensor-noise streams
-    # --- node
-    mode: 'realtime'  # realtime (1/dt wall-clock loop) | lockstep (step k after command k)
-    command_limit: 1.0  # commands with |u| above this [A] are rejected (counted, not applied)
-    watchdog_timeout: 0.05  # realtime: close the valve (u = 0) after this long without a good command [s] (0 = off)
-    lockstep_timeout: 1.0  # lockstep: report a timeout after waiting this long for command k [s]
-    lockstep_on_timeout: 'republish'  # lockstep timeout action: republish state k and keep waiting | hold (integrate step k with the held command)
-    autostart: true  # lockstep: start the exchange as soon as a controller is matched
+    theta: [100000.0, 1000.0, 1.0e-11]  # theta of eq. (3.1) for (xi1^2, xi2^2, xi3^2): [N/m^3, N s^2/m^3, N/(m Pa^2)] (exactly 3 elements)
+    F_max: 10.0  # bound of delta_f in b = b0 + delta_f (eq. 3.2) [N s/m] (in [0, 100000])
+    v_ref: 0.01  # velocity scale of delta_f = F_max tanh((xi2/v_ref)^2) [m/s] (in [1e-06, 100])
+    contact_vsat: 3.0  # velocity scale vc of the contact velocity term theta2 vc^2 tanh(xi2^2/vc^2) (0 = theta2 xi2^2 unbounded) [m/s] (in [0, 100])
+    rated_current: 0.05  # servo-valve rated current: the valve current saturates at +-rated_current (0 = no saturation) [A] (in [0, 100])
+    relief_crack: 0.7  # cross-port relief valves crack at this fraction of Pd (in [0, 0.99])
+    relief_flow: 0.03  # cross-port relief flow at |load pressure| = Pd (0 = no relief valves) [m^3/s] (in [0, 10])
+    dt: 0.001  # control tick [s] (in [1e-05, 0.1]; start-up only (read-only while running))
+    tolerance: 1.0e-08  # integrator local-error tolerance on the velocity per sub-step (pressure x 1e9 Pa s/m, position x 0.01 s) [m/s] (in [1e-14, 1])
+    max_substeps: 96  # integrator step attempts per control tick, at most (in [1, 10000])
+    disturbance: 'none'  # velocity-level disturbance d(t) profile (one of: none, constant, step, sine, random)
+    dist_amplitude: 0.0  # disturbance amplitude (random: bound) [m/s] (in [-10, 10])
+    dist_t0: 0.0  # disturbance onset (step time; sine/random start) [s] (in [0, 1e+06])
+    dist_freq: 1.0  # sine frequency; random: sample rate, 0 = every tick [Hz] (in [0, 10000])
+    dist_phase: 0.0  # sine phase [rad] (in [-10, 10])
+    temperature: 'none'  # temperature profile driving B and b0 drift (one of: none, ramp, step, sine)
+    temp_delta: 0.0  # temperature change amplitude [K] (in [-200, 200])
+    temp_t0: 0.0  # temperature profile start [s] (in [0, 1e+06])
+    temp_tau: 10.0  # ramp duration / sine period of the temperature profile [s] (in [0, 1e+06])
+    bulk_tempco: -0.005  # relative bulk-modulus change per kelvin [1/K] (in [-1, 1])
+    damping_tempco: -0.01  # relative damping (b0) change per kelvin [1/K] (in [-1, 1])
+    dkl_step: 0.0  # stiffness added at dkl_step_time (0 = off) [N/m] (in [-1e+09, 1e+09])
+    dkl_step_time: 0.0  # time of the stiffness change [s] (in [0, 1e+06])
+    spool_tau: 0.0  # first-order spool/current time constant (0 = off) [s] (in [0, 1])
+    noise_position: 0.0  # position sensor noise std [m] (in [0, 1])
+    noise_velocity: 0.0  # velocity sensor noise std [m/s] (in [0, 10])
+    noise_pressure: 0.0  # pressure sensor noise std [Pa] (in [0, 1e+08])
+    init_position: 0.0  # initial position x3 (reset) [m] (in [-10, 10])
+    init_velocity: 0.0  # initial velocity x2 (reset) [m/s] (in [-100, 100])
+    init_pressure: 0.0  # initial load pressure x1 (reset), |x1| < Pd [Pa] (in [-1e+09, 1e+09])
+    init_current: 0.0  # initial valve current x4 (reset) [A] (in [-100, 100])
+    seed: 0  # seed of the random disturbance and sensor-noise streams (in [0, 2147483647])
+    mode: 'realtime'  # realtime (1/dt wall-clock loop) | lockstep (step k after command k) (one of: realtime, lockstep; start-up only (read-only while running))
+    command_limit: 1.0  # commands with |u| above this are rejected (counted, not applied) [A] (in [0, 1000])
+    command_delay_ticks: 0  # lockstep: the command answering state k is applied over tick k + delay (ticks before the first answer hold 0 A); realtime: not used (in [0, 1000])
+    command_timing: 'tick'  # realtime: tick = an answer that arrives within the tick is applied over the whole tick (the sampled-data model); arrival = it is applied from its arrival instant on (the tick is integrated in two parts) (one of: tick, arrival)
+    max_command_age: 1  # realtime: apply an answer to an earlier state only if it is at most this many ticks late (k - step; 0 = on-time answers only); older and future steps are refused: counted (stale_commands, future_commands, refused_commands), not applied, no watchdog feed [ticks] (in [0, 1000])
+    watchdog_timeout: 0.05  # realtime: close the valve (u = 0) after this long without a good command (0 = off) [s] (in [0, 60])
+    lockstep_timeout: 1.0  # lockstep: report a timeout after waiting this long for command k [s] (in [0.001, 3600])
+    lockstep_on_timeout: 'republish'  # lockstep timeout action: republish state k and keep waiting | hold (integrate step k with the held command) (one of: republish, hold)
+    autostart: true  # lockstep: start the exchange as soon as a controller is matched (false: only when paused is set false)
     paused: false  # lockstep: stop publishing new steps (services still work)
-    max_steps: 0  # lockstep: pause after reaching this step (0 = never)
+    max_steps: 0  # lockstep: pause after reaching this step (0 = never) (in [0, 4611686018427387904])
+    max_step_request: 600000  # largest steps of one ehss_plant/step call (600 s of plant time at dt = 1 ms); a larger request is refused with this limit in its reason (a call blocks the plant's services while it runs: ~50 us a step here, so up to ~30 s at the default) [steps] (in [1, 100000000])
     publish_joint_states: true  # also publish sensor_msgs/JointState every tick
     publish_clock: true  # lockstep: publish /clock (rosgraph_msgs/Clock) every step
-    diagnostics_period: 1.0  # period of /diagnostics reports [s]
-    rt_sched_fifo: false  # realtime: run the loop thread with SCHED_FIFO (needs privileges)
-    rt_priority: 50  # SCHED_FIFO priority
-    rt_busy_wait_us: 0  # realtime: busy-wait this long before each deadline [us]
-    rt_timer_slack_ns: 0  # realtime: thread timer slack [ns] (0 = leave the default)
-    rt_cpu: -1  # pin the process to this CPU (-1 = no pinning)
-    max_catch_up: 100  # realtime: ticks run back-to-back after a stall before the grid is resynced
-    qos_reliability: 'reliable'  # QoS of plant_state/valve_command/joint_states
-    qos_depth: 1000  # QoS history depth (1 s at 1 kHz)
-    stats_warmup: 0.0  # realtime: leave the first seconds of the loop out of the period-error percentiles (overruns are still counted)
+    diagnostics_period: 1.0  # period of /diagnostics reports [s] (in [0.05, 60])
+    rt_sched_fifo: false  # realtime: run the loop thread with SCHED_FIFO (needs privileges) (start-up only (read-only while running))
+    rt_priority: 50  # SCHED_FIFO priority (in [1, 99]; start-up only (read-only while running))
+    rt_busy_wait_us: 0  # realtime: busy-wait this long before each deadline [us] (in [0, 1000])
+    rt_timer_slack_ns: 0  # realtime: thread timer slack (0 = leave the default) [ns] (in [0, 10000000]; start-up only (read-only while running))
+    rt_cpu: -1  # pin the process to this CPU (-1 = no pinning) (in [-1, 1023]; start-up only (read-only while running))
+    max_catch_up: 100  # realtime: ticks run back-to-back after a stall before the grid is resynced (in [0, 100000])
+    qos_reliability: 'reliable'  # QoS reliability of the per-tick lab topics (one of: reliable, best_effort; start-up only (read-only while running))
+    qos_depth: 1000  # QoS history depth of the per-tick lab topics (1000 = 1 s at 1 kHz: a reliable writer keeps every sample a starved subscriber has not acknowledged yet) (in [1, 10000]; start-up only (read-only while running))
+    stats_warmup: 0.0  # realtime: leave the first seconds of the loop out of the period-error percentiles (overruns are still counted) [s] (in [0, 3600])
     summary_path: ''  # write the shutdown summary as JSON to this file (empty = do not)

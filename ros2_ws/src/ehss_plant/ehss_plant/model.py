@@ -2,41 +2,58 @@
 
 API (stable; extend, never rename):
 
-- ``PlantParams``: frozen dataclass, SI units, Table 1 defaults plus the load model of eq. (3.1)
-  and scenario options (all scenario options OFF by default). ``Pd = Ps - Pr``.
-  ``PlantParams.pack() -> np.ndarray`` gives the flat float64 vector ``p`` used by every kernel;
-  ``P_*`` module constants index it (e.g. ``p[P_DT]``). ``PlantParams.initial_state()`` gives x0.
+- ``PlantParams``: frozen dataclass, SI units, Table 1 defaults plus the load model of eq. (3.1), the
+  physical valve (rated-current saturation, cross-port relief valves) and scenario options (all scenario
+  options OFF by default). ``Pd = Ps - Pr``. ``PlantParams.pack() -> np.ndarray`` gives the flat float64
+  vector ``p`` used by every kernel; ``P_*`` module constants index it (e.g. ``p[P_DT]``).
+  ``PlantParams.initial_state()`` gives x0.
 - State ``x`` (float64, length 4, paper order of eq. 2.1):
   ``[x1 load pressure Pa, x2 velocity m/s, x3 position m, x4 valve current A]``.
   x4 is the current the valve actually carries: with spool dynamics off it equals the held
-  (limited) command; with ``spool_tau > 0`` it lags the command (first order).
+  (saturated) command; with ``spool_tau > 0`` it lags the command (first order).
 - ``@njit`` kernels (no fastmath, so batch == single bit for bit):
-  ``derivative(t, x, u, p, d_rand) -> (4,)``; ``plant_tick(x, u, t, p, d_rand) -> (4,)`` (one control
-  tick ``dt`` with ``u`` held (ZOH), current limit applied, ``n_sub`` RK4 sub-steps);
-  ``plant_tick_batch(X (N,4), U (N,), t, p, D (N,)) -> (N,4)``; ``run_ticks(x0, U (n,), t0, p, D (n,))
-  -> (n+1, 4)``; ``run_ticks_batch(X0 (N,4), U (N,n), t0, p, D (N,n)) -> (N, n+1, 4)``;
-  ``acceleration(t, x, p) -> float`` (true dx2/dt); ``measure(x, noise_row, p) -> (pos, vel, pressure)``
-  with ``noise_row`` 3 standard normal draws (scaled here by the per-channel std);
-  ``observe(t, x, p, noise_row, d_rand)`` (measure + acceleration + true load/drift terms in one call);
-  ``disturbance(t, p, d_rand)``, ``load_stiffness(t, x, p)``, ``damping(t, x, p)``, ``bulk_modulus(t, p)``
-  (the true load/drift terms), ``limit_current(u, p)``.
+  ``derivative(t, x, u, p, d_rand) -> (4,)`` (the right-hand side; reference solvers integrate it);
+  ``plant_advance(x, u, t, duration, p, d_rand) -> (4,)`` (integrate ``0 < duration <= dt`` with ``u``
+  held); ``plant_tick(x, u, t, p, d_rand) -> (4,)`` (= ``plant_advance`` over one control tick ``dt``);
+  ``plant_tick_stats(x, u, t, p, d_rand) -> ((4,), attempts, rejected, forced)`` (the same tick and the
+  integrator's work); ``plant_tick_batch(X (N,4), U (N,), t, p, D (N,)) -> (N,4)``;
+  ``run_ticks(x0, U (n,), t0, p, D (n,)) -> (n+1, 4)``; ``run_ticks_batch(X0 (N,4), U (N,n), t0, p,
+  D (N,n)) -> (N, n+1, 4)``; ``run_ticks_stats(x0, U, t0, p, D) -> ((n+1, 4), attempts (n,), rejected
+  (n,), forced (n,))``; ``acceleration(t, x, p) -> float`` (true dx2/dt); ``measure(x, noise_row, p) ->
+  (pos, vel, pressure)`` with ``noise_row`` 3 standard normal draws (scaled here by the per-channel
+  std); ``observe(t, x, p, noise_row, d_rand)`` (measure + acceleration + true load/drift terms in one
+  call); ``disturbance(t, p, d_rand)``, ``load_stiffness(t, x, p)``, ``damping(t, x, p)``,
+  ``bulk_modulus(t, p)`` (the true load/drift terms), ``limit_current(u, p)`` (the valve's rated-current
+  saturation), ``relief_flow(x1, p)``; shared with the controllers' model inversion: ``clip_abs(u, lim)``,
+  ``valve_drop(x1, direction, Pd)``, ``valve_root_floored(x1, direction, Pd)``.
 - ``d_rand`` is the random-disturbance sample [m/s] held over the tick (0 when the disturbance profile is
   not ``random``); draw it and the sensor noise with ``ehss_plant.scenario.draw_streams``.
 - ``simulate_open_loop(u, duration, params, seed)`` convenience for tests and studies.
 
-Model (time t [s]; xi1 = x3, xi2 = x2, xi3 = x1, eq. 2.2)::
+Model (time t [s]; xi1 = x3, xi2 = x2, xi3 = x1, eq. 2.2; i = valve current)::
 
-    dx1/dt = 4 B(t)/Vt * (k i sgn(D) sqrt(|D|) - alpha x1 / (1 + gamma |i|) - S x2), D = Pd - sign(i) x1 (2.1)
-    dx2/dt = (S x1 - b x2 - beta x3) / mt                                                       (2.1)
-    dx3/dt = x2 + d(t)                                                                          (2.1)
-    dx4/dt = (u_lim - x4) / spool_tau           (spool_tau > 0; else x4 = u_lim)
-    beta   = kl + dkl + dkl_step [t >= dkl_step_time] + contact * theta . (xi1^2, xi2^2, xi3^2)   (3.1)
-    b      = b0(t) + F_max tanh((xi2 / v_ref)^2)  (0 <= delta_f <= F_max, eq. 3.2)                   (3.1)
+    dx1/dt = 4 B(t)/Vt * (k i sgn(D) sqrt(|D|) - alpha x1/(1 + gamma |i|) - Q_r(x1) - S x2),
+             D = Pd - sign(i) x1                                                                 (2.1)
+    dx2/dt = (S x1 - b x2 - beta x3) / mt                                                        (2.1)
+    dx3/dt = x2 + d(t)                                                                           (2.1)
+    u_sat  = clip(u, -rated_current, +rated_current)           (valve saturation; 0 = no limit)
+    dx4/dt = (u_sat - x4) / spool_tau      (spool_tau > 0; else x4 = u_sat)
+    Q_r    = sign(x1) relief_flow rho((|x1| - Pc) / (Pd - Pc)),  Pc = relief_crack Pd,
+             rho(s) = 0 (s <= 0), s^3 (0 < s <= 1), 3 s - 2 (s > 1)        (cross-port relief valves)
+    beta   = kl + dkl + dkl_step [t >= dkl_step_time]
+             + contact * (theta1 xi1^2 + theta2 vc^2 tanh(xi2^2/vc^2) + theta3 xi3^2)              (3.1)
+    b      = b0(t) + F_max tanh((xi2 / v_ref)^2)  (0 <= delta_f <= F_max, eq. 3.2)                    (3.1)
 
 Drift: ``B(t) = B (1 + bulk_tempco dT(t))``, ``b0(t) = b0 (1 + damping_tempco dT(t))`` (each factor
-clamped to >= 0.05) with dT(t) from the temperature profile. Beyond the supply pressure
-(D = Pd - sign(i) x1 < 0) the orifice flow reverses (signed root), so the valve law is defined (no NaN)
-for any x1, and the load pressure stays bounded near +-Pd even when the valve is held open.
+clamped to >= 0.05) with dT(t) from the temperature profile. ``vc = contact_vsat`` bounds the contact's
+velocity term (0 = theta2 xi2^2 as printed).
+
+Integration: the command is held over the interval (zero-order hold); Dormand-Prince 5(4) with error
+control (absolute local-error tolerances ``tolerance`` on x2 [m/s], ``tolerance * 1e9 Pa s/m`` on x1,
+``tolerance * 0.01 s`` on x3) and at most ``max_substeps`` step attempts per interval (bounded work:
+the last attempts are forced to cover the rest of the interval and counted as ``forced``). With
+spool dynamics on, x4 is integrated exactly (x4(t) = u_sat + (x4(t0) - u_sat) exp(-(t - t0)/spool_tau)).
+docs/plant.md gives the measurements behind these choices.
 """
 from __future__ import annotations
 
@@ -68,7 +85,7 @@ P_CONTACT = 14     # 1.0: contact term theta . phi on, 0.0: off
 P_FMAX = 15        # F_max bound of delta_f [N s/m]
 P_VREF = 16        # v_ref of delta_f = F_max tanh((xi2 / v_ref)^2) [m/s]
 P_DT = 17          # control tick dt [s]
-P_NSUB = 18        # RK4 sub-steps per tick (integer stored as float)
+P_MAXSUB = 18      # integrator step attempts per interval, at most (integer stored as float)
 P_DIST_KIND = 19   # disturbance profile code (DIST_*)
 P_DIST_AMP = 20    # disturbance amplitude [m/s]
 P_DIST_T0 = 21     # disturbance onset time [s] (step time; sine/random start)
@@ -82,12 +99,16 @@ P_B_TEMPCO = 28    # relative bulk-modulus change per K [1/K]
 P_BV_TEMPCO = 29   # relative damping (b0) change per K [1/K]
 P_DKL_STEP = 30    # extra stiffness added at dkl_step_time [N/m]
 P_DKL_T = 31       # time of the stiffness change [s]
-P_ILIM = 32        # valve current limit [A] (0 = off)
+P_IRATED = 32      # valve rated current (saturation) [A] (0 = no saturation)
 P_TAU_V = 33       # spool (valve current) time constant [s] (0 = off)
 P_NOISE_POS = 34   # position sensor noise std [m]
 P_NOISE_VEL = 35   # velocity sensor noise std [m/s]
 P_NOISE_P = 36     # pressure sensor noise std [Pa]
-N_PARAMS = 37
+P_RELIEF_PC = 37   # relief cracking pressure Pc = relief_crack * Pd [Pa]
+P_RELIEF_Q = 38    # relief flow at |x1| = Pd [m^3/s] (0 = no relief valves)
+P_VSAT = 39        # contact velocity scale vc [m/s] (0 = theta2 xi2^2 unbounded)
+P_TOL = 40         # integrator tolerance on x2 per step [m/s]
+N_PARAMS = 41
 
 # State indices.
 X_P = 0   # load pressure x1 [Pa]
@@ -103,7 +124,11 @@ DISTURBANCE_KINDS = {'none': DIST_NONE, 'constant': DIST_CONSTANT, 'step': DIST_
 TEMP_NONE, TEMP_RAMP, TEMP_STEP, TEMP_SINE = 0, 1, 2, 3
 TEMPERATURE_KINDS = {'none': TEMP_NONE, 'ramp': TEMP_RAMP, 'step': TEMP_STEP, 'sine': TEMP_SINE}
 
-DEFAULT_N_SUB = 3  # smallest meeting the closed-loop 1e-7 m target (docs/plant.md)
+#: tolerance ratios of the error norm: x1 [Pa] and x3 [m] tolerances per unit of the x2 tolerance [m/s]
+TOL_PRESSURE_PER_VELOCITY = 1e9   # Pa s/m
+TOL_POSITION_PER_VELOCITY = 1e-2  # s
+DEFAULT_TOLERANCE = 1e-8          # [m/s] meets the envelope targets of docs/plant.md with margin
+DEFAULT_MAX_SUBSTEPS = 96         # worst-case work per tick (docs/plant.md, "Cost")
 
 
 @dataclass(frozen=True)
@@ -126,11 +151,17 @@ class PlantParams:
     # Vibrator-ground load, eq. (3.1)/(3.2); the paper gives no theta, v_ref: ours, documented.
     contact: bool = True         # include theta . phi(xi) in beta
     theta: tuple[float, float, float] = (1e5, 1e3, 1e-11)  # [N/m^3, N s^2/m^3, N/(m Pa^2)]
+    contact_vsat: float = 3.0    # velocity scale vc bounding theta2's term: vc^2 tanh(xi2^2/vc^2) [m/s]
     F_max: float = 10.0          # bound of delta_f [N s/m] (paper: 10)
     v_ref: float = 0.01          # velocity scale of delta_f = F_max tanh((xi2/v_ref)^2) [m/s]
+    # Physical valve and cylinder circuit
+    rated_current: float = 0.05  # servo-valve rated current: |i| saturates here [A] (0 = no limit)
+    relief_crack: float = 0.7    # cross-port relief valves crack at this fraction of Pd
+    relief_flow: float = 0.03    # relief flow at |x1| = Pd [m^3/s] (0 = no relief valves)
     # Integration
     dt: float = 1e-3             # control tick [s]
-    n_sub: int = DEFAULT_N_SUB   # RK4 sub-steps per tick
+    tolerance: float = DEFAULT_TOLERANCE        # local error tolerance on x2 per step [m/s]
+    max_substeps: int = DEFAULT_MAX_SUBSTEPS    # step attempts per tick, at most (bounded work)
     # Scenario: velocity-level disturbance d(t) [m/s]
     disturbance: str = 'none'    # none | constant | step | sine | random
     dist_amplitude: float = 0.0  # [m/s]
@@ -148,7 +179,6 @@ class PlantParams:
     dkl_step: float = 0.0        # [N/m] added at dkl_step_time
     dkl_step_time: float = 0.0   # [s]
     # Scenario: valve
-    current_limit: float = 0.0   # |u| clip [A], 0 = off
     spool_tau: float = 0.0       # first-order valve lag [s], 0 = off
     # Scenario: sensor noise std per channel
     noise_position: float = 0.0  # [m]
@@ -172,6 +202,10 @@ class PlantParams:
             raise ValueError(f'unknown disturbance profile {self.disturbance!r}')
         if self.temperature not in TEMPERATURE_KINDS:
             raise ValueError(f'unknown temperature profile {self.temperature!r}')
+        if not 0.0 <= self.relief_crack < 1.0:
+            raise ValueError(f'relief_crack must be in [0, 1), got {self.relief_crack}')
+        if not self.tolerance > 0.0 or int(self.max_substeps) < 1:
+            raise ValueError('tolerance must be > 0 and max_substeps >= 1')
         p = np.zeros(N_PARAMS, dtype=np.float64)
         p[P_B], p[P_VT], p[P_S], p[P_MT] = self.B, self.Vt, self.S, self.mt
         p[P_K], p[P_ALPHA], p[P_GAMMA], p[P_B0] = self.k, self.alpha, self.gamma, self.b0
@@ -179,7 +213,7 @@ class PlantParams:
         p[P_TH1], p[P_TH2], p[P_TH3] = self.theta
         p[P_CONTACT] = 1.0 if self.contact else 0.0
         p[P_FMAX], p[P_VREF] = self.F_max, self.v_ref
-        p[P_DT], p[P_NSUB] = self.dt, float(int(self.n_sub))
+        p[P_DT], p[P_MAXSUB] = self.dt, float(int(self.max_substeps))
         p[P_DIST_KIND] = DISTURBANCE_KINDS[self.disturbance]
         p[P_DIST_AMP], p[P_DIST_T0] = self.dist_amplitude, self.dist_t0
         p[P_DIST_FREQ], p[P_DIST_PHASE] = self.dist_freq, self.dist_phase
@@ -187,9 +221,11 @@ class PlantParams:
         p[P_TEMP_DELTA], p[P_TEMP_T0], p[P_TEMP_TAU] = self.temp_delta, self.temp_t0, self.temp_tau
         p[P_B_TEMPCO], p[P_BV_TEMPCO] = self.bulk_tempco, self.damping_tempco
         p[P_DKL_STEP], p[P_DKL_T] = self.dkl_step, self.dkl_step_time
-        p[P_ILIM], p[P_TAU_V] = self.current_limit, self.spool_tau
+        p[P_IRATED], p[P_TAU_V] = self.rated_current, self.spool_tau
         p[P_NOISE_POS], p[P_NOISE_VEL], p[P_NOISE_P] = (self.noise_position, self.noise_velocity,
                                                          self.noise_pressure)
+        p[P_RELIEF_PC], p[P_RELIEF_Q] = self.relief_crack * self.Pd, self.relief_flow
+        p[P_VSAT], p[P_TOL] = self.contact_vsat, self.tolerance
         return p
 
     def initial_state(self) -> np.ndarray:
@@ -212,18 +248,49 @@ class PlantParams:
 
 
 # ----------------------------------------------------------------------------------------------
-# Kernels
+# Right-hand side
 # ----------------------------------------------------------------------------------------------
 @numba.njit(cache=True)
-def limit_current(u: float, p: np.ndarray) -> float:
-    """Clip the valve command to +-current_limit [A] (no clip when the limit is 0)."""
-    lim = p[P_ILIM]
+def clip_abs(u: float, lim: float) -> float:
+    """``u`` clipped to [-lim, lim]; ``lim <= 0`` means no limit. THE current clip of the lab: the valve's
+    rated-current saturation (``limit_current``) and the controllers' output limit
+    (``ehss_controller.laws.limit_current``) both call it."""
     if lim > 0.0:
         if u > lim:
             return lim
         if u < -lim:
             return -lim
     return u
+
+
+@numba.njit(cache=True)
+def limit_current(u: float, p: np.ndarray) -> float:
+    """The valve's rated-current saturation: clip u to +-rated_current [A] (no clip when it is 0)."""
+    return clip_abs(u, p[P_IRATED])
+
+
+@numba.njit(cache=True)
+def valve_drop(x1: float, direction: float, pd: float) -> float:
+    """Pressure drop across the open metering edge, D = Pd - sign(i) x1 [Pa] (eq. 2.1) for a valve current
+    of sign ``direction``; for direction 0 the smaller of both edges, Pd - |x1| (the min of eq. 3.9)."""
+    if direction > 0.0:
+        return pd - x1
+    if direction < 0.0:
+        return pd + x1
+    return pd - abs(x1)
+
+
+#: floor of the valve radicand in the controllers' model inversion, as a fraction of Pd
+VALVE_DROP_FLOOR = 1e-4
+
+
+@numba.njit(cache=True)
+def valve_root_floored(x1: float, direction: float, pd: float) -> float:
+    """sqrt(max(D, 1e-4 Pd)) [Pa^0.5] with D = ``valve_drop``: the valve square root as a model-based
+    controller inverts it (finite and > 0 for any load pressure, also beyond the supply, |x1| >= Pd)."""
+    rad = valve_drop(x1, direction, pd)
+    floor = VALVE_DROP_FLOOR * pd
+    return math.sqrt(rad if rad > floor else floor)
 
 
 @numba.njit(cache=True)
@@ -272,26 +339,37 @@ def _beta(t: float, x1: float, x2: float, x3: float, p: np.ndarray) -> float:
     if p[P_DKL_STEP] != 0.0 and t >= p[P_DKL_T]:
         beta += p[P_DKL_STEP]
     if p[P_CONTACT] != 0.0:
-        beta += p[P_TH1] * x3 * x3 + p[P_TH2] * x2 * x2 + p[P_TH3] * x1 * x1
+        vc = p[P_VSAT]
+        v2 = x2 * x2
+        phi2 = vc * vc * math.tanh(v2 / (vc * vc)) if vc > 0.0 else v2
+        beta += p[P_TH1] * x3 * x3 + p[P_TH2] * phi2 + p[P_TH3] * x1 * x1
     return beta
 
 
 @numba.njit(cache=True)
-def _damping(t: float, x2: float, p: np.ndarray) -> float:
-    b = _b0_of_t(t, p)
+def _damping_b0(b0: float, x2: float, p: np.ndarray) -> float:
+    """b = b0 + delta_f(xi2) for the (drifted) nominal damping b0 [N s/m]."""
+    b = b0
     if p[P_FMAX] != 0.0:
-        # even in xi2 so the damping force b*xi2 stays odd (a symmetric cylinder); smooth for RK4
+        # even in xi2 so the damping force b*xi2 stays odd (a symmetric cylinder); smooth
         if p[P_VREF] > 0.0:
             s = x2 / p[P_VREF]
-            b += p[P_FMAX] * math.tanh(s * s)
+            s2 = s * s
+            # tanh(s2) rounds to exactly 1.0 for s2 >= 20 (1 - tanh = 2 exp(-40) < half an ulp): skip it
+            b += p[P_FMAX] * (math.tanh(s2) if s2 < 20.0 else 1.0)
         else:
             b += p[P_FMAX]  # v_ref -> 0 limit: delta_f = F_max except at rest
     return b
 
 
 @numba.njit(cache=True)
+def _damping(t: float, x2: float, p: np.ndarray) -> float:
+    return _damping_b0(_b0_of_t(t, p), x2, p)
+
+
+@numba.njit(cache=True)
 def load_stiffness(t: float, x: np.ndarray, p: np.ndarray) -> float:
-    """True beta = kl + dkl (+ step) + theta . phi(xi) [N/m] (eq. 3.1)."""
+    """True beta = kl + dkl (+ step) + theta . phi(xi) [N/m] (eq. 3.1, velocity term bounded by vc)."""
     return _beta(t, x[0], x[1], x[2], p)
 
 
@@ -320,37 +398,70 @@ def disturbance(t: float, p: np.ndarray, d_rand: float) -> float:
 
 
 @numba.njit(cache=True)
-def _deriv(t: float, x1: float, x2: float, x3: float, x4: float, u: float, p: np.ndarray,
-           d_rand: float):
-    """Scalar right-hand side; ``u`` is the already limited command."""
-    tau = p[P_TAU_V]
-    if tau > 0.0:
-        i = x4
-        di = (u - x4) / tau
-    else:
-        i = u
-        di = 0.0
-    if i > 0.0:
-        rad = p[P_PD] - x1
-    elif i < 0.0:
-        rad = p[P_PD] + x1
-    else:
-        rad = p[P_PD]
-    # orifice flow reverses with the pressure drop: for |x1| > Pd the chamber above supply discharges
-    # back through the valve (signed root), which keeps x1 bounded near +-Pd instead of diverging
+def relief_flow(x1: float, p: np.ndarray) -> float:
+    """Flow through the cross-port relief valves from the high- to the low-pressure chamber [m^3/s]:
+    0 below the cracking pressure Pc, relief_flow (s^3, s = (|x1| - Pc)/(Pd - Pc)) up to Pd, then linear
+    with the same slope (C1); odd in x1."""
+    qf = p[P_RELIEF_Q]
+    z = abs(x1) - p[P_RELIEF_PC]
+    if qf <= 0.0 or z <= 0.0:
+        return 0.0
+    s = z / (p[P_PD] - p[P_RELIEF_PC])
+    q = qf * s * s * s if s <= 1.0 else qf * (3.0 * s - 2.0)
+    return q if x1 > 0.0 else -q
+
+
+#: constants of the right-hand side (``_rhs_consts``): 4B/Vt, b0, and 1.0 when a temperature profile makes
+#: B and b0 time-dependent (then they are evaluated per stage)
+_RC_CB, _RC_B0, _RC_TEMP = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def _rhs_consts(p: np.ndarray):
+    """The time- and state-independent factors of ``_rhs`` (computed with the same operations, so the
+    right-hand side is bit for bit the same whether they are hoisted out of a step or not)."""
+    temp = 1.0 if int(p[P_TEMP_KIND]) != TEMP_NONE else 0.0
+    return 4.0 * p[P_B] / p[P_VT], p[P_B0], temp
+
+
+@numba.njit(cache=True)
+def _rhs_c(t: float, x1: float, x2: float, x3: float, i: float, c, p: np.ndarray, d_rand: float):
+    """``_rhs`` with its constant factors ``c = _rhs_consts(p)`` precomputed (the integrator hoists them
+    out of the interval). THE right-hand side: eq. (2.1) + relief + load (3.1)."""
+    cb, b0 = c[_RC_CB], c[_RC_B0]
+    if c[_RC_TEMP] != 0.0:
+        cb = 4.0 * bulk_modulus(t, p) / p[P_VT]
+        b0 = _b0_of_t(t, p)
+    rad = valve_drop(x1, i, p[P_PD])
+    # orifice flow reverses with the pressure drop: for D < 0 the chamber above supply discharges back
+    # through the open valve (signed root), so the law is defined for every x1
     root = math.sqrt(rad) if rad >= 0.0 else -math.sqrt(-rad)
-    q = p[P_K] * i * root - p[P_ALPHA] * x1 / (1.0 + p[P_GAMMA] * abs(i)) - p[P_S] * x2
-    dx1 = 4.0 * bulk_modulus(t, p) / p[P_VT] * q
-    dx2 = (p[P_S] * x1 - _damping(t, x2, p) * x2 - _beta(t, x1, x2, x3, p) * x3) / p[P_MT]
+    q = p[P_K] * i * root - p[P_ALPHA] * x1 / (1.0 + p[P_GAMMA] * abs(i)) - relief_flow(x1, p) - p[P_S] * x2
+    dx1 = cb * q
+    dx2 = (p[P_S] * x1 - _damping_b0(b0, x2, p) * x2 - _beta(t, x1, x2, x3, p) * x3) / p[P_MT]
     dx3 = x2 + disturbance(t, p, d_rand)
-    return dx1, dx2, dx3, di
+    return dx1, dx2, dx3
+
+
+@numba.njit(cache=True)
+def _rhs(t: float, x1: float, x2: float, x3: float, i: float, p: np.ndarray, d_rand: float):
+    """dx1/dt, dx2/dt, dx3/dt for valve current ``i`` [A] (eq. 2.1 + relief + load 3.1)."""
+    return _rhs_c(t, x1, x2, x3, i, _rhs_consts(p), p, d_rand)
 
 
 @numba.njit(cache=True)
 def derivative(t: float, x: np.ndarray, u: float, p: np.ndarray, d_rand: float = 0.0) -> np.ndarray:
-    """dx/dt of eq. (2.1) + load (3.1) + drift + d(t), command ``u`` [A] (current limit applied)."""
+    """dx/dt of the model (module docstring) for command ``u`` [A] (rated-current saturation applied).
+    With spool dynamics off the valve current is the saturated command (x4 is not used)."""
     ul = limit_current(u, p)
-    d1, d2, d3, d4 = _deriv(t, x[0], x[1], x[2], x[3], ul, p, d_rand)
+    tau = p[P_TAU_V]
+    if tau > 0.0:
+        i = x[3]
+        d4 = (ul - x[3]) / tau
+    else:
+        i = ul
+        d4 = 0.0
+    d1, d2, d3 = _rhs(t, x[0], x[1], x[2], i, p, d_rand)
     out = np.empty(4)
     out[0] = d1
     out[1] = d2
@@ -359,49 +470,155 @@ def derivative(t: float, x: np.ndarray, u: float, p: np.ndarray, d_rand: float =
     return out
 
 
+# ----------------------------------------------------------------------------------------------
+# Integrator: Dormand-Prince 5(4), FSAL, absolute error control, bounded number of attempts
+# ----------------------------------------------------------------------------------------------
+_C2, _C3, _C4, _C5 = 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0
+_A21 = 1.0 / 5.0
+_A31, _A32 = 3.0 / 40.0, 9.0 / 40.0
+_A41, _A42, _A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+_A51, _A52, _A53, _A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0
+_A61, _A62, _A63 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0
+_A64, _A65 = 49.0 / 176.0, -5103.0 / 18656.0
+_B1, _B3, _B4, _B5, _B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
+_E1, _E3, _E4 = 71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0
+_E5, _E6, _E7 = -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0
+
+
 @numba.njit(cache=True)
-def _n_substeps(p: np.ndarray) -> int:
-    n = int(p[P_NSUB])
-    if n < 1:
-        n = 1
+def _current(tr: float, i0: float, ul: float, p: np.ndarray) -> float:
+    """Valve current at tr [s] after the interval start: exact first-order spool response (or ul)."""
     tau = p[P_TAU_V]
     if tau > 0.0:
-        # keep h <= tau/2 so the stiff spool lag stays well inside RK4's stability region
-        need = int(math.ceil(2.0 * p[P_DT] / tau))
-        if need > n:
-            n = need
-    return n
+        return ul + (i0 - ul) * math.exp(-tr / tau)
+    return ul
 
 
 @numba.njit(cache=True)
-def _tick(x1: float, x2: float, x3: float, x4: float, u: float, t: float, p: np.ndarray,
-          d_rand: float):
-    """One control tick (ZOH on u, n_sub RK4 sub-steps); scalar in, scalar out."""
+def _f(t0: float, tr: float, y1: float, y2: float, y3: float, i0: float, ul: float, c, p: np.ndarray,
+       d_rand: float):
+    return _rhs_c(t0 + tr, y1, y2, y3, _current(tr, i0, ul, p), c, p, d_rand)
+
+
+@numba.njit(cache=True)
+def _dp5_step(t0: float, tr: float, h: float, y1: float, y2: float, y3: float, k11: float, k12: float,
+              k13: float, i0: float, ul: float, c, p: np.ndarray, d_rand: float):
+    """One Dormand-Prince step from interval time tr with FSAL slope k1; returns the new state, its
+    slope (k7) and the weighted error norm (max over x1, x2, x3 of |error| / tolerance)."""
+    k21, k22, k23 = _f(t0, tr + _C2 * h, y1 + h * _A21 * k11, y2 + h * _A21 * k12, y3 + h * _A21 * k13,
+                       i0, ul, c, p, d_rand)
+    k31, k32, k33 = _f(t0, tr + _C3 * h, y1 + h * (_A31 * k11 + _A32 * k21),
+                       y2 + h * (_A31 * k12 + _A32 * k22), y3 + h * (_A31 * k13 + _A32 * k23),
+                       i0, ul, c, p, d_rand)
+    k41, k42, k43 = _f(t0, tr + _C4 * h, y1 + h * (_A41 * k11 + _A42 * k21 + _A43 * k31),
+                       y2 + h * (_A41 * k12 + _A42 * k22 + _A43 * k32),
+                       y3 + h * (_A41 * k13 + _A42 * k23 + _A43 * k33), i0, ul, c, p, d_rand)
+    k51, k52, k53 = _f(t0, tr + _C5 * h, y1 + h * (_A51 * k11 + _A52 * k21 + _A53 * k31 + _A54 * k41),
+                       y2 + h * (_A51 * k12 + _A52 * k22 + _A53 * k32 + _A54 * k42),
+                       y3 + h * (_A51 * k13 + _A52 * k23 + _A53 * k33 + _A54 * k43), i0, ul, c, p, d_rand)
+    k61, k62, k63 = _f(t0, tr + h,
+                       y1 + h * (_A61 * k11 + _A62 * k21 + _A63 * k31 + _A64 * k41 + _A65 * k51),
+                       y2 + h * (_A61 * k12 + _A62 * k22 + _A63 * k32 + _A64 * k42 + _A65 * k52),
+                       y3 + h * (_A61 * k13 + _A62 * k23 + _A63 * k33 + _A64 * k43 + _A65 * k53),
+                       i0, ul, c, p, d_rand)
+    z1 = y1 + h * (_B1 * k11 + _B3 * k31 + _B4 * k41 + _B5 * k51 + _B6 * k61)
+    z2 = y2 + h * (_B1 * k12 + _B3 * k32 + _B4 * k42 + _B5 * k52 + _B6 * k62)
+    z3 = y3 + h * (_B1 * k13 + _B3 * k33 + _B4 * k43 + _B5 * k53 + _B6 * k63)
+    k71, k72, k73 = _f(t0, tr + h, z1, z2, z3, i0, ul, c, p, d_rand)
+    tol = p[P_TOL]
+    e1 = abs(h * (_E1 * k11 + _E3 * k31 + _E4 * k41 + _E5 * k51 + _E6 * k61 + _E7 * k71))
+    e2 = abs(h * (_E1 * k12 + _E3 * k32 + _E4 * k42 + _E5 * k52 + _E6 * k62 + _E7 * k72))
+    e3 = abs(h * (_E1 * k13 + _E3 * k33 + _E4 * k43 + _E5 * k53 + _E6 * k63 + _E7 * k73))
+    err = max(e1 / (tol * TOL_PRESSURE_PER_VELOCITY), e2 / tol, e3 / (tol * TOL_POSITION_PER_VELOCITY))
+    if not err < 1e30:  # NaN or overflow: reject
+        err = 1e30
+    return z1, z2, z3, k71, k72, k73, err
+
+
+@numba.njit(cache=True)
+def _step_factor(err: float) -> float:
+    """Step-size factor 0.9 err^(-1/5), limited to [0.02, 5]."""
+    if err <= 1.2e-4:   # 0.9 err^-0.2 >= 5
+        return 5.0
+    return max(0.02, 0.9 * err ** -0.2)
+
+
+#: the last attempts of an interval split the time left evenly and are accepted whatever their error
+RESERVE_ATTEMPTS = 4
+
+
+@numba.njit(cache=True)
+def _current_reversal(duration: float, i0: float, ul: float, p: np.ndarray) -> float:
+    """With spool lag, the instant in (0, duration) at which the valve current crosses zero on its way from
+    i0 to ul (the valve law switches metering edge there: the right-hand side has a kink in time, which the
+    embedded error estimate does not see); ``duration`` when it does not cross."""
+    tau = p[P_TAU_V]
+    if tau <= 0.0 or not i0 * ul < 0.0:
+        return duration
+    ts = tau * math.log((ul - i0) / ul)   # ul + (i0 - ul) exp(-ts / tau) = 0
+    if ts > 1e-9 * duration and ts < duration * (1.0 - 1e-9):
+        return ts
+    return duration
+
+
+@numba.njit(cache=True)
+def _advance(x1: float, x2: float, x3: float, x4: float, u: float, t: float, duration: float,
+             p: np.ndarray, d_rand: float):
+    """Integrate ``duration`` [s] from t with u held; returns the state and the work
+    (attempts, rejected, forced). The first attempt covers the whole interval (with spool lag: up to the
+    current's zero crossing, where a step ends); error control until RESERVE_ATTEMPTS attempts are left of
+    ``max_substeps``, which then split the rest evenly (accepted, counted as forced when their error
+    exceeds the tolerance): at most max_substeps attempts."""
     ul = limit_current(u, p)
-    if p[P_TAU_V] <= 0.0:
-        x4 = ul
-    n = _n_substeps(p)
-    h = p[P_DT] / n
-    for j in range(n):
-        tj = t + j * h
-        a1, a2, a3, a4 = _deriv(tj, x1, x2, x3, x4, ul, p, d_rand)
-        b1, b2, b3, b4 = _deriv(tj + 0.5 * h, x1 + 0.5 * h * a1, x2 + 0.5 * h * a2, x3 + 0.5 * h * a3,
-                                x4 + 0.5 * h * a4, ul, p, d_rand)
-        c1, c2, c3, c4 = _deriv(tj + 0.5 * h, x1 + 0.5 * h * b1, x2 + 0.5 * h * b2, x3 + 0.5 * h * b3,
-                                x4 + 0.5 * h * b4, ul, p, d_rand)
-        e1, e2, e3, e4 = _deriv(tj + h, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, ul, p, d_rand)
-        x1 = x1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
-        x2 = x2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
-        x3 = x3 + h / 6.0 * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
-        x4 = x4 + h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
-    return x1, x2, x3, x4
+    i0 = x4 if p[P_TAU_V] > 0.0 else ul
+    cap = max(int(p[P_MAXSUB]), 1)
+    c = _rhs_consts(p)
+    k1, k2, k3 = _f(t, 0.0, x1, x2, x3, i0, ul, c, p, d_rand)
+    seg = _current_reversal(duration, i0, ul, p)   # end of the current segment of the interval
+    tr = 0.0
+    h = seg
+    attempts = 0
+    rejected = 0
+    forced = 0
+    while tr < duration:
+        left = cap - attempts
+        budget = left <= RESERVE_ATTEMPTS
+        if budget:
+            seg = duration
+            h = (duration - tr) / left
+        rem = seg - tr
+        last = h >= rem * (1.0 - 1e-12)
+        if last:
+            h = rem
+        z1, z2, z3, q1, q2, q3, err = _dp5_step(t, tr, h, x1, x2, x3, k1, k2, k3, i0, ul, c, p, d_rand)
+        attempts += 1
+        if err <= 1.0 or budget:
+            if err > 1.0:
+                forced += 1
+            tr = seg if last else tr + h
+            if last:
+                seg = duration
+            x1, x2, x3, k1, k2, k3 = z1, z2, z3, q1, q2, q3
+            h *= _step_factor(err)
+        else:
+            rejected += 1
+            h *= min(_step_factor(err), 0.9)
+    return x1, x2, x3, _current(duration, i0, ul, p), attempts, rejected, forced
 
 
 @numba.njit(cache=True)
-def plant_tick(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0) -> np.ndarray:
-    """State after one control tick dt from time t [s] holding command u [A] (ZOH, current limit)."""
-    y1, y2, y3, y4 = _tick(x[0], x[1], x[2], x[3], u, t, p, d_rand)
+def plant_advance(x: np.ndarray, u: float, t: float, duration: float, p: np.ndarray,
+                  d_rand: float = 0.0) -> np.ndarray:
+    """State after ``duration`` [s] (0 < duration <= dt) from time t [s] holding command u [A]: the same
+    scheme as ``plant_tick`` on a sub-interval (the realtime node applies a command at its arrival
+    instant inside a tick). duration <= 0 returns x with the valve current updated (spool off)."""
     out = np.empty(4)
+    if duration <= 0.0:
+        out[:] = x
+        if p[P_TAU_V] <= 0.0:
+            out[3] = limit_current(u, p)
+        return out
+    y1, y2, y3, y4, _, _, _ = _advance(x[0], x[1], x[2], x[3], u, t, duration, p, d_rand)
     out[0] = y1
     out[1] = y2
     out[2] = y3
@@ -409,13 +626,32 @@ def plant_tick(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float =
     return out
 
 
+@numba.njit(cache=True)
+def plant_tick(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0) -> np.ndarray:
+    """State after one control tick dt from time t [s] holding command u [A] (ZOH, valve saturation)."""
+    return plant_advance(x, u, t, p[P_DT], p, d_rand)
+
+
+@numba.njit(cache=True)
+def plant_tick_stats(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0):
+    """``plant_tick`` and the integrator's work on it: (state (4,), attempts, rejected, forced)."""
+    y1, y2, y3, y4, a, r, f = _advance(x[0], x[1], x[2], x[3], u, t, p[P_DT], p, d_rand)
+    out = np.empty(4)
+    out[0] = y1
+    out[1] = y2
+    out[2] = y3
+    out[3] = y4
+    return out, a, r, f
+
+
 @numba.njit(cache=True, parallel=True)
 def plant_tick_batch(X: np.ndarray, U: np.ndarray, t: float, p: np.ndarray, D: np.ndarray) -> np.ndarray:
     """``plant_tick`` for N plants: X (N,4), U (N,), D (N,) random-disturbance samples -> (N,4)."""
     n = X.shape[0]
     out = np.empty((n, 4))
+    dt = p[P_DT]
     for m in numba.prange(n):
-        y1, y2, y3, y4 = _tick(X[m, 0], X[m, 1], X[m, 2], X[m, 3], U[m], t, p, D[m])
+        y1, y2, y3, y4, _, _, _ = _advance(X[m, 0], X[m, 1], X[m, 2], X[m, 3], U[m], t, dt, p, D[m])
         out[m, 0] = y1
         out[m, 1] = y2
         out[m, 2] = y3
@@ -426,8 +662,19 @@ def plant_tick_batch(X: np.ndarray, U: np.ndarray, t: float, p: np.ndarray, D: n
 @numba.njit(cache=True)
 def run_ticks(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.ndarray) -> np.ndarray:
     """Open-loop run: n ticks with commands U (n,) and random samples D (n,) -> states (n+1, 4)."""
+    out, _, _, _ = run_ticks_stats(x0, U, t0, p, D)
+    return out
+
+
+@numba.njit(cache=True)
+def run_ticks_stats(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.ndarray):
+    """``run_ticks`` and the integrator's work per tick: (states (n+1, 4), attempts (n,), rejected (n,),
+    forced (n,))."""
     n = U.shape[0]
     out = np.empty((n + 1, 4))
+    att = np.empty(n, dtype=np.int64)
+    rej = np.empty(n, dtype=np.int64)
+    frc = np.empty(n, dtype=np.int64)
     x1, x2, x3, x4 = x0[0], x0[1], x0[2], x0[3]
     out[0, 0] = x1
     out[0, 1] = x2
@@ -435,12 +682,12 @@ def run_ticks(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.nda
     out[0, 3] = x4
     dt = p[P_DT]
     for k in range(n):
-        x1, x2, x3, x4 = _tick(x1, x2, x3, x4, U[k], t0 + k * dt, p, D[k])
+        x1, x2, x3, x4, att[k], rej[k], frc[k] = _advance(x1, x2, x3, x4, U[k], t0 + k * dt, dt, p, D[k])
         out[k + 1, 0] = x1
         out[k + 1, 1] = x2
         out[k + 1, 2] = x3
         out[k + 1, 3] = x4
-    return out
+    return out, att, rej, frc
 
 
 @numba.njit(cache=True, parallel=True)
@@ -457,7 +704,7 @@ def run_ticks_batch(X0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: 
         out[j, 0, 2] = x3
         out[j, 0, 3] = x4
         for k in range(n):
-            x1, x2, x3, x4 = _tick(x1, x2, x3, x4, U[j, k], t0 + k * dt, p, D[j, k])
+            x1, x2, x3, x4, _, _, _ = _advance(x1, x2, x3, x4, U[j, k], t0 + k * dt, dt, p, D[j, k])
             out[j, k + 1, 0] = x1
             out[j, k + 1, 1] = x2
             out[j, k + 1, 2] = x3

@@ -33,15 +33,15 @@ import re
 import struct
 import time
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
-from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
+
+from ehss_record.scan import MAGIC, McapScan, ScanReport
 
 METADATA_VERSION = 9
 ROS_DISTRO = 'kilted'
@@ -294,78 +294,70 @@ class CdrSizer:
         ops: list[tuple] = []
         self._plans[key] = ops  # recursion guard
         for line in msg_text(key).splitlines():
-            line = line.split('#', 1)[0].strip()
-            if not line:
-                continue
-            m = _FIELD_RE.match(line)
-            if not m:
-                raise BagError(f'cannot parse field {line!r} of {key}')
-            base, _bound, arr, _le, n, _name = m.groups()
-            if line[m.end():].strip().startswith('='):
-                continue  # constant: not serialised
-            fixed = arr is not None and n != '' and not _le
-            if base == 'wstring':
-                raise BagError(f'wstring fields are not supported ({key})')
-            if base in _PRIMITIVE_SIZES:
-                size = _PRIMITIVE_SIZES[base]
-                if arr is None:
-                    ops.append((_PRIM, size, 0))
-                elif fixed:
-                    ops.append((_PRIM_ARR, size, int(n)))
-                else:
-                    ops.append((_PRIM_SEQ, size, 0))
-            elif base == 'string':
-                if arr is None:
-                    ops.append((_STR, 0, 0))
-                elif fixed:
-                    ops.append((_STR_ARR, 0, int(n)))
-                else:
-                    ops.append((_STR_SEQ, 0, 0))
-            else:
-                sub = self.plan(base if '/' in base else f'{pkg}/{base}')
-                if arr is None:
-                    ops.append((_SUB, sub, 0))
-                elif fixed:
-                    ops.append((_SUB_ARR, sub, int(n)))
-                else:
-                    ops.append((_SUB_SEQ, sub, 0))
+            op = self._field_op(line.split('#', 1)[0].strip(), key, pkg)
+            if op is not None:
+                ops.append(op)
         if not ops:
             ops.append((_PRIM, 1, 0))  # rosidl adds a uint8 to empty structures
         return ops
 
+    def _field_op(self, line: str, key: str, pkg: str) -> tuple | None:
+        """The walk step ``(kind, size or sub-plan, fixed count)`` of one .msg line of ``key`` (None: a
+        blank line or a constant, which are not serialised)."""
+        if not line:
+            return None
+        m = _FIELD_RE.match(line)
+        if not m:
+            raise BagError(f'cannot parse field {line!r} of {key}')
+        base, _bound, arr, le, n, _name = m.groups()
+        if line[m.end():].strip().startswith('='):
+            return None  # constant: not serialised
+        if base == 'wstring':
+            raise BagError(f'wstring fields are not supported ({key})')
+        # shape: 0 a single value, 1 a fixed-size array T[n], 2 a sequence T[] / bounded T[<=n]
+        shape = 0 if arr is None else (1 if n != '' and not le else 2)
+        count = int(n) if shape == 1 else 0
+        if base in _PRIMITIVE_SIZES:
+            return (_PRIM, _PRIM_ARR, _PRIM_SEQ)[shape], _PRIMITIVE_SIZES[base], count
+        if base == 'string':
+            return (_STR, _STR_ARR, _STR_SEQ)[shape], 0, count
+        sub = self.plan(base if '/' in base else f'{pkg}/{base}')
+        return (_SUB, _SUB_ARR, _SUB_SEQ)[shape], sub, count
+
     @staticmethod
     def _walk(ops: list[tuple], buf: bytes, pos: int, fmt_u32: str) -> int:
+        """End position (after the 4-byte header) of the fields ``ops`` starting at ``pos``."""
         for kind, a, b in ops:
             if kind == _PRIM:
                 pos = -(-pos // a) * a + a
             elif kind == _STR:
                 pos = -(-pos // 4) * 4
                 pos += 4 + struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
-            elif kind == _PRIM_SEQ:
-                pos = -(-pos // 4) * 4
-                cnt = struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
-                pos += 4
-                if cnt:
-                    pos = -(-pos // a) * a + a * cnt
             elif kind == _PRIM_ARR:
                 pos = -(-pos // a) * a + a * b
-            elif kind in (_STR_SEQ, _STR_ARR):
-                if kind == _STR_SEQ:
-                    pos = -(-pos // 4) * 4
-                    b = struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
-                    pos += 4
-                for _ in range(b):
-                    pos = -(-pos // 4) * 4
-                    pos += 4 + struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
             elif kind == _SUB:
                 pos = CdrSizer._walk(a, buf, pos, fmt_u32)
             else:
-                if kind == _SUB_SEQ:
-                    pos = -(-pos // 4) * 4
-                    b = struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
-                    pos += 4
-                for _ in range(b):
-                    pos = CdrSizer._walk(a, buf, pos, fmt_u32)
+                pos = CdrSizer._walk_repeated(kind, a, b, buf, pos, fmt_u32)
+        return pos
+
+    @staticmethod
+    def _walk_repeated(kind: int, a: Any, b: int, buf: bytes, pos: int, fmt_u32: str) -> int:
+        """``_walk`` of a sequence (its uint32 count read from the data) or of a fixed array of strings
+        or structures (``b`` elements)."""
+        if kind in (_PRIM_SEQ, _STR_SEQ, _SUB_SEQ):
+            pos = -(-pos // 4) * 4
+            b = struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
+            pos += 4
+        if kind == _PRIM_SEQ:
+            return -(-pos // a) * a + a * b if b else pos
+        if kind in (_STR_SEQ, _STR_ARR):
+            for _ in range(b):
+                pos = -(-pos // 4) * 4
+                pos += 4 + struct.unpack_from(fmt_u32, buf, 4 + pos)[0]
+            return pos
+        for _ in range(b):
+            pos = CdrSizer._walk(a, buf, pos, fmt_u32)
         return pos
 
     def length(self, type_name: str, data: bytes) -> int:
@@ -424,6 +416,19 @@ def _os_error(exc: OSError, what: str, path: Path) -> BagError:
     return BagError(f'{what} {path} failed: {exc}')
 
 
+_COMPRESSION_TYPES = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
+
+
+def _check_writer_settings(compression: str, chunk_size: int, chunk_interval: float) -> None:
+    """BagError with the reason for a compression, chunk size or chunk interval a writer cannot use."""
+    if compression not in _COMPRESSION_TYPES:
+        raise BagError(f'compression must be zstd, lz4 or none, not {compression!r}')
+    if chunk_size < 1024:
+        raise BagError(f'chunk_size {chunk_size} is below 1024 bytes')
+    if not chunk_interval > 0:
+        raise BagError(f'chunk_interval must be > 0 s, not {chunk_interval}')
+
+
 class BagWriter:
     """Writes one rosbag2 folder (metadata.yaml + one MCAP file).
 
@@ -437,12 +442,7 @@ class BagWriter:
                  compression: str = 'zstd', chunk_size: int = CHUNK_SIZE,
                  chunk_interval: float = CHUNK_INTERVAL, overwrite: bool = False,
                  custom_data: Mapping[str, str] | None = None, fsync: bool = False) -> None:
-        if compression not in ('zstd', 'lz4', 'none'):
-            raise BagError(f'compression must be zstd, lz4 or none, not {compression!r}')
-        if chunk_size < 1024:
-            raise BagError(f'chunk_size {chunk_size} is below 1024 bytes')
-        if not chunk_interval > 0:
-            raise BagError(f'chunk_interval must be > 0 s, not {chunk_interval}')
+        _check_writer_settings(compression, chunk_size, chunk_interval)
         self.path = Path(path)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
         self.metadata_path = self.path / 'metadata.yaml'
@@ -459,22 +459,12 @@ class BagWriter:
         self._chunk_open_since: float | None = None
         self._closed = False
         try:
-            if self.path.exists():
-                if not self.path.is_dir():
-                    raise BagError(f'{self.path} exists and is not a folder')
-                if any(self.path.iterdir()):
-                    if not overwrite:
-                        raise BagError(f'bag folder {self.path} exists and is not empty (pass overwrite)')
-                    for p in (self.mcap_path, self.metadata_path):
-                        if p.exists() and not p.is_symlink():
-                            p.unlink()
-            self.path.mkdir(parents=True, exist_ok=True)
+            self._prepare_folder(overwrite)
             self._file = open(self.mcap_path, 'wb')  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise _os_error(exc, 'creating', self.mcap_path) from exc
-        comp = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
         self.compression = compression
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp[compression])
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION_TYPES[compression])
         try:
             self._writer.start(profile='ros2', library='ehss_record/0.1.0 (mcap-python)')
             for name, (type_name, qos) in (topics or {}).items():
@@ -483,6 +473,19 @@ class BagWriter:
             self.write_metadata()
         except OSError as exc:
             raise _os_error(exc, 'writing', self.mcap_path) from exc
+
+    def _prepare_folder(self, overwrite: bool) -> None:
+        """Create the bag folder; an existing non-empty one only with ``overwrite`` (our two files go)."""
+        if self.path.exists():
+            if not self.path.is_dir():
+                raise BagError(f'{self.path} exists and is not a folder')
+            if any(self.path.iterdir()):
+                if not overwrite:
+                    raise BagError(f'bag folder {self.path} exists and is not empty (pass overwrite)')
+                for p in (self.mcap_path, self.metadata_path):
+                    if p.exists() and not p.is_symlink():
+                        p.unlink()
+        self.path.mkdir(parents=True, exist_ok=True)
 
     # -- topics
     def add_topic(self, name: str, type_name: str | type, qos: Any = None, *,
@@ -645,12 +648,15 @@ class RawMessage:
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` of a bag folder."""
+    """``rosbag2_bagfile_information`` of a bag folder (its metadata.yaml)."""
     p = Path(path) / 'metadata.yaml'
     try:
-        return yaml.safe_load(p.read_text())['rosbag2_bagfile_information']
-    except (OSError, KeyError, TypeError, yaml.YAMLError) as exc:
+        meta = yaml.safe_load(p.read_text())['rosbag2_bagfile_information']
+    except (OSError, KeyError, TypeError, yaml.YAMLError, UnicodeDecodeError) as exc:
         raise BagError(f'{p} is not a rosbag2 metadata file: {exc}') from exc
+    if not isinstance(meta, dict):
+        raise BagError(f'{p} is not a rosbag2 metadata file: no rosbag2_bagfile_information mapping')
+    return meta
 
 
 def mcap_files(path: str | os.PathLike) -> list[Path]:
@@ -661,7 +667,11 @@ def mcap_files(path: str | os.PathLike) -> list[Path]:
     if not p.is_dir():
         raise BagError(f'no bag at {p}')
     if (p / 'metadata.yaml').exists():
-        files = [p / f for f in read_metadata(p).get('relative_file_paths', [])]
+        try:
+            listed = read_metadata(p).get('relative_file_paths') or []
+        except BagError:
+            listed = []  # a damaged metadata.yaml: the folder's .mcap files (BagReader reports it)
+        files = [p / str(f) for f in listed if isinstance(f, str)]
         files = [f if f.exists() else p / Path(f).name for f in files]
         if files and all(f.exists() for f in files):
             return files
@@ -671,98 +681,232 @@ def mcap_files(path: str | os.PathLike) -> list[Path]:
     return files
 
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'  #: the first 8 bytes of every MCAP file
+MCAP_MAGIC = MAGIC  #: the first 8 bytes of every MCAP file
+
+
+@dataclass
+class BagReport:
+    """What reading a bag skipped: the scan of each MCAP file and the metadata.yaml cross-check."""
+
+    path: str
+    files: list[ScanReport] = field(default_factory=list)
+    metadata_error: str | None = None     #: metadata.yaml unreadable (the MCAP's own copy is used)
+    metadata_messages: int | None = None  #: message count metadata.yaml lists
+
+    @property
+    def messages(self) -> int:
+        return sum(f.messages for f in self.files)
+
+    @property
+    def missing_from_metadata(self) -> int:
+        """Messages metadata.yaml lists that the files do not hold. (A killed writer's metadata.yaml was
+        written before its last messages, so it lists fewer, never more: no false alarm.)"""
+        if self.metadata_messages is None:
+            return 0
+        return max(self.metadata_messages - self.messages, 0)
+
+    @property
+    def damaged(self) -> bool:
+        """Something was skipped: a damaged or cut file, orphaned messages, or fewer messages than listed."""
+        return any(f.damaged for f in self.files) or self.missing_from_metadata > 0
+
+    @property
+    def truncated(self) -> bool:
+        return any(f.truncated for f in self.files)
+
+    @property
+    def corrupt(self) -> bool:
+        return any(f.corrupt for f in self.files)
+
+    @property
+    def unfinished(self) -> bool:
+        return any(f.unfinished for f in self.files)
+
+    @property
+    def lost_messages(self) -> int | None:
+        """Messages known lost (None: some loss cannot be counted)."""
+        per_file = [f.lost_messages for f in self.files]
+        if None in per_file:
+            return self.missing_from_metadata or None
+        return max(sum(per_file), self.missing_from_metadata)  # type: ignore[arg-type]
+
+    def warning(self) -> str:
+        """'' for an intact bag, else what was skipped: a headline with the totals, then each damaged
+        region (for stderr)."""
+        if not self.damaged:
+            return ''
+        kinds = ' and '.join(k for k, on in (('corrupt', self.corrupt), ('truncated', self.truncated)) if on)
+        lost = self.lost_messages
+        skipped = sum(f.skipped_bytes for f in self.files)
+        lines = [f'{self.path}: {kinds or "incomplete"}: {"an unknown number of" if lost is None else lost} '
+                 f'messages lost, {self.messages} read, {skipped} bytes skipped']
+        for f in self.files:
+            lines += [f'  {d.text()}' for d in f.damages]
+            if f.unknown_channel_messages:
+                lines.append(f'  {f.unknown_channel_messages} skipped: their channel record was lost')
+        if self.missing_from_metadata and not any(f.damages for f in self.files):
+            lines.append(f'  metadata.yaml lists {self.metadata_messages} messages, the MCAP file holds '
+                         f'{self.messages} (file cut at a record boundary?)')
+        return '\n'.join(lines)
+
+    def notes(self) -> list[str]:
+        """Problems that lost no message (damaged summary, metadata.yaml, unfinished file, profile)."""
+        out = [n for f in self.files for n in f.notes]
+        if self.metadata_error:
+            out.append(self.metadata_error)
+        if self.unfinished:
+            out.append('the MCAP file was not finalised (writer killed?): tools/ehss record --recover BAG '
+                       'finalises it')
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {'damaged': self.damaged, 'corrupt': self.corrupt, 'truncated': self.truncated,
+                'unfinished': self.unfinished, 'messages': self.messages, 'lost_messages': self.lost_messages,
+                'skipped_bytes': sum(f.skipped_bytes for f in self.files),
+                'regions': [asdict(d) for f in self.files for d in f.damages], 'notes': self.notes()}
 
 
 class BagReader:
-    """Reads a bag (folder or .mcap file) record by record, without rclpy.
+    """Reads a bag (folder or .mcap file) record by record, without rclpy, checking as it goes.
 
-    Tolerates a truncated file (a SIGKILLed recorder): iteration stops after the last complete
-    chunk and :attr:`truncated` becomes True. :meth:`decoded` decodes with mcap_ros2 from the
-    schemas stored in the bag.
+    Every record's framing and every chunk's CRC are checked (:mod:`ehss_record.scan`): a damaged
+    chunk is skipped and reading goes on with the next intact one; a cut file ends after its last
+    complete chunk. :attr:`report` (a :class:`BagReport`, filled by each pass over the messages) says
+    what was skipped. :meth:`decoded` decodes with mcap_ros2 from the schemas stored in the bag.
     """
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
         self.files = mcap_files(self.path)
-        self.truncated = False
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
+        self._meta, meta_error = None, None
+        if self.path.is_dir() and (self.path / 'metadata.yaml').exists():
+            try:
+                self._meta = read_metadata(self.path)
+            except BagError as exc:
+                meta_error = f'{exc} (ignored: the MCAP file is read on its own)'
+        elif self.path.is_dir():
+            meta_error = f'{self.path} has no metadata.yaml (the MCAP file is read on its own)'
+        self.report = BagReport(str(self.path), metadata_error=meta_error)
+        if self._meta is not None:
+            count = self._meta.get('message_count')
+            self.report.metadata_messages = count if isinstance(count, int) else None
 
-    def _records(self) -> Iterator[Any]:
+    @property
+    def truncated(self) -> bool:
+        """The last pass found a cut or unfinished file (a killed writer)."""
+        return self.report.truncated or self.report.unfinished
+
+    def _fallback_channel(self, cid: int) -> tuple[Channel, Schema] | None:
+        """A channel whose record was lost, rebuilt from metadata.yaml: BagWriter lists its topics in
+        channel-id order (1, 2, ...) with their types and QoS."""
+        topics = (self._meta or {}).get('topics_with_message_count') or []
+        if not 1 <= cid <= len(topics):
+            return None
+        try:
+            tm = topics[cid - 1]['topic_metadata']
+            tname = normalize_type(tm['type'])
+            qos = [QosSpec.from_dict(q) for q in tm.get('offered_qos_profiles') or []]
+            definition = message_definition(tname)
+        except (BagError, KeyError, TypeError, ValueError):
+            return None
+        sid = 10_000 + cid  # outside the writer's ids (1, 2, ...)
+        sch = Schema(id=sid, name=tname, encoding='ros2msg', data=definition.encode())
+        ch = Channel(id=cid, schema_id=sid, topic=tm['name'], message_encoding='cdr',
+                     metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': tm.get(
+                         'type_description_hash', '')})
+        return ch, sch
+
+    def _records(self) -> Iterator[tuple[tuple, McapScan]]:
+        self.report.files = []
         for f in self.files:
-            with open(f, 'rb') as fh:
-                head = fh.read(len(MCAP_MAGIC))
-                if head != MCAP_MAGIC[:len(head)]:
-                    raise BagError(f'{f} is not an MCAP file (starts with {head!r}, expected {MCAP_MAGIC!r})')
-                fh.seek(0)
-                reader = StreamReader(fh, skip_magic=False, emit_chunks=False)
-                try:
-                    yield from reader.records
-                except (McapError, struct.error, EOFError, ValueError) as _exc:
-                    self.truncated = True
-                except Exception as exc:  # zstd/lz4 errors on a cut chunk
-                    if type(exc).__module__.split('.')[0] in ('zstandard', 'lz4', '_lz4'):
-                        self.truncated = True
-                    else:
-                        raise
+            sc = McapScan(f, fallback=self._fallback_channel if self._meta else None)
+            try:
+                for rec in sc.records():
+                    if not self.report.files or self.report.files[-1] is not sc.report:
+                        self.report.files.append(sc.report)
+                    yield rec, sc
+            except ValueError as exc:
+                raise BagError(f'{f}: {exc}') from exc
+            if not self.report.files or self.report.files[-1] is not sc.report:
+                self.report.files.append(sc.report)
+
+    def _check_channel(self, ch: Channel, sch: Schema | None) -> None:
+        if ch.message_encoding != 'cdr' or (sch is not None and sch.encoding != 'ros2msg'):
+            raise BagError(f'{self.path}: {ch.topic} is not a ROS 2 channel (message encoding '
+                           f'{ch.message_encoding!r}, schema encoding {sch.encoding if sch else None!r}; '
+                           'expected cdr / ros2msg)')
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Messages in file order (= log-time order for bags written by BagWriter)."""
         want = set(topics) if topics is not None else None
-        for rec in self._records():
-            if isinstance(rec, Message):
-                ch = self.channels.get(rec.channel_id)
-                if ch is None or (want is not None and ch.topic not in want):
-                    continue
-                sch = self.schemas.get(ch.schema_id)
-                yield RawMessage(ch.topic, sch.name if sch else '', rec.log_time, rec.publish_time,
-                                 rec.data)
-            elif isinstance(rec, Schema):
-                self.schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                sch = self.schemas.get(rec.schema_id)
-                if rec.message_encoding != 'cdr' or (sch is not None and sch.encoding != 'ros2msg'):
-                    raise BagError(f'{self.path}: {rec.topic} is not a ROS 2 channel (message encoding '
-                                   f'{rec.message_encoding!r}, schema encoding '
-                                   f'{sch.encoding if sch else None!r}; expected cdr / ros2msg)')
-                self.channels[rec.id] = rec
-            elif isinstance(rec, Chunk):  # pragma: no cover - emit_chunks=False
+        checked: set[int] = set()
+        for rec, sc in self._records():
+            if rec[0] != 'message':
                 continue
+            ch = sc.channels[rec[1]]
+            sch = sc.schemas.get(ch.schema_id)
+            if ch.id not in checked:
+                self._check_channel(ch, sch)
+                checked.add(ch.id)
+                self.channels[ch.id] = ch
+                if sch is not None:
+                    self.schemas[sch.id] = sch
+            if want is None or ch.topic in want:
+                yield RawMessage(ch.topic, sch.name if sch else '', rec[2], rec[3], rec[4])
+        for sc_ch in list(self.channels.values()):
+            self.channels.setdefault(sc_ch.id, sc_ch)
 
     def decoded(self, topics: Iterable[str] | None = None) -> Iterator[tuple[RawMessage, Any]]:
-        """(raw message, decoded message) pairs, decoded with mcap_ros2 from the bag's schemas."""
-        from mcap_ros2._dynamic import generate_dynamic
+        """(raw message, decoded message) pairs, decoded with mcap_ros2's public decoder factory from
+        the bag's schemas."""
+        from mcap_ros2.decoder import DecoderFactory
 
+        factory = DecoderFactory()
         decoders: dict[str, Any] = {}
         for m in self.messages(topics):
             dec = decoders.get(m.type)
             if dec is None:
                 sch = next(s for s in self.schemas.values() if s.name == m.type)
-                dec = decoders[m.type] = generate_dynamic(sch.name, sch.data.decode())[sch.name]
+                dec = decoders[m.type] = factory.decoder_for('cdr', sch)
+                if dec is None:
+                    raise BagError(f'{self.path}: cannot decode {m.topic} ({m.type}): not a ros2msg schema')
             yield m, dec(m.data)
 
     def topics(self) -> dict[str, TopicInfo]:
-        """Topics with their message counts, by scanning the file (works on truncated bags)."""
+        """Topics with their message counts, by scanning the file (works on damaged and cut bags)."""
         out: dict[str, TopicInfo] = {}
         for m in self.messages():
             t = out.get(m.topic)
             if t is None:
                 t = out[m.topic] = TopicInfo(m.topic, m.type)
             t.count += 1
-        for ch in self.channels.values():
+        for ch in self._all_channels():
             if ch.topic not in out:
                 sch = self.schemas.get(ch.schema_id)
                 out[ch.topic] = TopicInfo(ch.topic, sch.name if sch else '')
-        for ch in self.channels.values():
-            out[ch.topic].channel_id = ch.id
+            info = out[ch.topic]
+            info.channel_id = ch.id
             try:
-                out[ch.topic].qos = [QosSpec.from_dict(d) for d in
-                                     (yaml.safe_load(ch.metadata.get('offered_qos_profiles', '')) or [])]
-            except yaml.YAMLError:
+                info.qos = [QosSpec.from_dict(d) for d in
+                            (yaml.safe_load(ch.metadata.get('offered_qos_profiles', '')) or [])]
+            except (yaml.YAMLError, AttributeError, TypeError):
                 pass
-            out[ch.topic].type_hash = ch.metadata.get('topic_type_hash', '')
+            info.type_hash = ch.metadata.get('topic_type_hash', '')
         return out
+
+    def _all_channels(self) -> list[Channel]:
+        """Channels of the last pass, also those without messages (data records and summary)."""
+        return sorted(self.channels.values(), key=lambda c: c.id)
+
+
+def check_bag(path: str | os.PathLike) -> BagReport:
+    """Read a whole bag once and return what was skipped (no decoding)."""
+    reader = BagReader(path)
+    for _ in reader.messages():
+        pass
+    return reader.report
 
 
 def read_series(path: str | os.PathLike, topic: str, fields: Iterable[str]) -> dict[str, Any]:
@@ -783,28 +927,51 @@ def read_series(path: str | os.PathLike, topic: str, fields: Iterable[str]) -> d
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
-def recover(path: str | os.PathLike) -> dict[str, Any]:
-    """Rewrite a bag left by a killed writer into a finalised one (summary, indexes, exact counts
-    in metadata.yaml). Keeps every message of every complete chunk; returns the new metadata."""
+def bag_custom_data(path: str | os.PathLike, reader: BagReader | None = None) -> dict[str, str]:
+    """custom_data of a bag: metadata.yaml's, else (damaged or missing) the copy in the MCAP file's
+    ``rosbag2`` metadata record that BagWriter stores when it finishes ({} if neither is readable)."""
+    try:
+        custom = read_metadata(path).get('custom_data') or {}
+        if isinstance(custom, dict):
+            return {str(k): str(v) for k, v in custom.items()}
+    except BagError:
+        pass
+    reader = reader or BagReader(path)
+    if not reader.report.files:
+        for _ in reader.messages():
+            pass
+    for f in reader.report.files:
+        text = f.metadata.get('rosbag2', {}).get('serialized_metadata')
+        try:
+            custom = (yaml.safe_load(text) or {}).get('custom_data') if text else None
+        except yaml.YAMLError:
+            custom = None
+        if isinstance(custom, dict):
+            return {str(k): str(v) for k, v in custom.items()}
+    return {}
+
+
+def recover(path: str | os.PathLike) -> tuple[dict[str, Any], BagReport]:
+    """Rewrite a killed, cut or damaged bag into a finalised one (summary, indexes, exact counts in
+    metadata.yaml) that every reader opens. Keeps every message of every intact chunk, also those after
+    a damaged one; returns the new metadata and the report of what the old file lost."""
     path = Path(path)
     files = mcap_files(path)
     if len(files) != 1:
         raise BagError(f'recover handles one-file bags, {path} has {len(files)}')
     src = files[0]
-    reader = BagReader(src)
+    bag_dir = path if path.is_dir() else src.parent
+    reader = BagReader(bag_dir if path.is_dir() else src)
     messages = list(reader.messages())
+    report = reader.report
     topics = reader.topics()
-    old_custom = {}
-    try:
-        old_custom = read_metadata(path).get('custom_data') or {}
-    except BagError:
-        pass
+    old_custom = bag_custom_data(bag_dir, reader) if path.is_dir() else {}
     broken = src.with_suffix('.mcap.broken')
     os.replace(src, broken)
-    meta = path / 'metadata.yaml'
+    meta = bag_dir / 'metadata.yaml'
     if meta.exists():
         meta.unlink()
-    with BagWriter(path, {}, overwrite=True, custom_data=old_custom) as w:
+    with BagWriter(bag_dir, {}, overwrite=True, custom_data=old_custom) as w:
         for t in sorted(topics.values(), key=lambda t: t.channel_id):
             w.add_topic(t.name, t.type, t.qos or None)
         for m in messages:
@@ -814,4 +981,4 @@ def recover(path: str | os.PathLike) -> dict[str, Any]:
         w.mcap_path = src
         w.write_metadata()
     broken.unlink()
-    return read_metadata(path)
+    return read_metadata(bag_dir), report

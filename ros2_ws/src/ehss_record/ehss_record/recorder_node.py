@@ -8,12 +8,9 @@ untouched but trimmed to their exact CDR length). Lost messages are found, for e
 ``step`` field, as gaps in the step sequence (``step_gaps``); ``received`` per topic can be compared with
 what the publisher sent.
 
-Parameters (see docs/recording.md): ``output`` bag folder, ``topics`` (names, relative ones resolved
-in the node's namespace; default: everything the lab publishes), ``all_topics``, ``compression``,
-``chunk_interval`` [s], ``chunk_size`` [bytes], ``overwrite``, ``duration`` [s, 0 = until SIGINT/SIGTERM],
-``queue_depth``, ``executor``, ``plant_node`` (whose model parameters are stored in the bag's custom_data
-for re-simulation). On exit it prints one JSON line ``{"recorder": {...stats}}``; ``kill -USR1`` dumps
-the threads' stacks.
+The node's parameters are the table ``ehss_record.param_specs.RECORDER`` (docs/recording.md). On exit it
+prints one JSON line ``{"recorder": {...stats}}``; bad start-up input exits 2 with one line on stderr;
+``kill -USR1`` dumps the threads' stacks.
 """
 
 from __future__ import annotations
@@ -26,12 +23,21 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from rclpy.callback_groups import CallbackGroup
+from rclpy.node import Node
+
+from ehss_common.node_main import run_node
+from ehss_common.parameters import StartupError, declare, watch
+from ehss_common.qos import lab_qos
+from ehss_common.rcl import take_all
+from ehss_common.realtime import set_niceness
 from ehss_record.bag import BagError, BagWriter, QosSpec, message_class, normalize_type
+from ehss_record.param_specs import LAB_TOPICS, RECORDER, RUN_TOPICS
+from ehss_record.snapshot import PLANT_PARAMS_KEY, plant_params_json
 
-PLANT_PARAMS_KEY = 'ehss.plant_parameters'  #: custom_data key of the plant parameter snapshot (JSON)
+__all__ = ['LAB_TOPICS', 'PLANT_PARAMS_KEY', 'RUN_TOPICS', 'BagRecorder', 'RecorderNode', 'main',
+           'plant_params_json', 'step_of']
 
-#: what the lab publishes (relative names resolve in the node's namespace, default /ehss)
-LAB_TOPICS = ['joint_states', 'plant_state', 'valve_command', 'reference', 'controller_state', '/clock']
 #: types of the lab's topics (used before a publisher tells the graph its type)
 LAB_TYPES = {
     'joint_states': 'sensor_msgs/msg/JointState',
@@ -77,8 +83,11 @@ class BagRecorder:
                  all_topics: bool = False, compression: str = 'zstd', chunk_interval: float = 0.5,
                  chunk_size: int = 1 << 20, overwrite: bool = False, queue_depth: int = 10000,
                  use_node_clock: bool = False, custom_data: dict[str, str] | None = None,
-                 plant_node: str | None = 'ehss_plant', snapshot_period: float = 5.0) -> None:
+                 plant_node: str | None = 'ehss_plant', snapshot_period: float = 5.0,
+                 expect: list[str] | None = None, callback_group: Any = None) -> None:
         self.node = node
+        #: the subscriptions' callback group (None: the node's default, run by its executor)
+        self.callback_group = callback_group
         self.all_topics = all_topics
         self.queue_depth = int(queue_depth)
         self.use_node_clock = use_node_clock
@@ -90,6 +99,10 @@ class BagRecorder:
         #: topic -> type (None: take it from the graph when a publisher appears)
         self.wanted: dict[str, str | None] = {
             (n if n.startswith('/') else f'{ns}/{n}'): None for n in names}
+        #: topics that must be matched before the recorder is ready (default: the run's topics it records)
+        exp = RUN_TOPICS if expect is None else expect
+        self.expected = [t for t in ((n if n.startswith('/') else f'{ns}/{n}') for n in exp if n)
+                         if t in self.wanted or all_topics]
         #: plant node whose model parameters are snapshotted into custom_data (for re-simulation)
         self.plant_node = None if not plant_node else (
             plant_node if plant_node.startswith('/') else f'{ns}/{plant_node}')
@@ -99,6 +112,7 @@ class BagRecorder:
         self._next_snapshot = 0.0
         self.stats: dict[str, TopicStats] = {}
         self._subs: dict[str, Any] = {}
+        self._callbacks: dict[str, Any] = {}
         self.write_errors = 0
         self.error: str | None = None
         self.started = time.monotonic()
@@ -152,37 +166,40 @@ class BagRecorder:
         names = list(PLANT_NAMES) + ['mode']
 
         def done(fut: Any) -> None:
-            from rclpy.parameter import parameter_value_to_python
-
             self._param_future = None
-            try:
-                values = fut.result().values
-            except Exception as exc:  # noqa: BLE001 - a failed query only loses the snapshot
-                self.node.get_logger().warning(f'plant parameter snapshot failed: {exc}')
-                return
-            got = {name: parameter_value_to_python(v) for name, v in zip(names, values, strict=False)
-                   if v.type != 0}  # 0 = PARAMETER_NOT_SET
-            if got and not self.writer.closed:
-                text = plant_params_json(got)
-                if self.writer.custom_data.get(PLANT_PARAMS_KEY) != text:
-                    self.writer.custom_data[PLANT_PARAMS_KEY] = text
-                    try:
-                        self.writer.write_metadata()
-                    except BagError as exc:
-                        self._fail(exc)
+            self._store_snapshot(names, fut)
 
         self._param_future = self._param_client.get_parameters(names, done)
 
+    def _store_snapshot(self, names: list[str], fut: Any) -> None:
+        """The plant's answer: its parameters into custom_data (metadata.yaml rewritten if they changed)."""
+        from rclpy.parameter import parameter_value_to_python
+
+        try:
+            values = fut.result().values
+        except Exception as exc:  # noqa: BLE001 - a failed query only loses the snapshot
+            self.node.get_logger().warning(f'plant parameter snapshot failed: {exc}')
+            return
+        got = {name: parameter_value_to_python(v) for name, v in zip(names, values, strict=False)
+               if v.type != 0}  # 0 = PARAMETER_NOT_SET
+        if not got or self.writer.closed:
+            return
+        text = plant_params_json(got)
+        if self.writer.custom_data.get(PLANT_PARAMS_KEY) != text:
+            self.writer.custom_data[PLANT_PARAMS_KEY] = text
+            try:
+                self.writer.write_metadata()
+            except BagError as exc:
+                self._fail(exc)
+
     def _subscribe(self, name: str, type_name: str, pubs: list[Any]) -> None:
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy
 
         offered = [QosSpec.from_rclpy(p.qos_profile) for p in pubs]
         best_effort = any(q.reliability == 'best_effort' for q in offered)
-        transient = all(q.durability == 'transient_local' for q in offered)
-        rel = ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE
-        dur = DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.queue_depth, reliability=rel,
-                         durability=dur)
+        qos = lab_qos('best_effort' if best_effort else 'reliable', self.queue_depth)
+        if all(q.durability == 'transient_local' for q in offered):
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
         try:
             cls = message_class(type_name)
             self.writer.add_topic(name, type_name, offered)
@@ -193,14 +210,36 @@ class BagRecorder:
         st = self.stats[name] = TopicStats(type_name)
         # no event callbacks: with the EventsExecutor a message-lost event handler can hang in
         # take_data (seen here under load); losses are found from step gaps instead
-        self._subs[name] = self.node.create_subscription(cls, name, self._callback(name, st), qos, raw=True)
+        cb = self._callbacks[name] = self._callback(name, st)
+        self._subs[name] = self.node.create_subscription(cls, name, cb, qos, raw=True,
+                                                         callback_group=self.callback_group)
+
+    def unmatched(self) -> list[str]:
+        """Expected topics not matched yet (no subscription, or no publisher matched to it)."""
+        return [t for t in self.expected
+                if self._subs.get(t) is None or self._subs[t].get_publisher_count() < 1]
+
+    def take_all(self) -> int:
+        """Take every message queued in the subscriptions and write it (the executor-free path of
+        ``ros2 run ehss_record recorder``: one wake-up drains all topics). Returns the number taken."""
+        n = 0
+        for name, sub in self._subs.items():
+            if sub is None:
+                continue
+            cb = self._callbacks[name]
+            for data in take_all(sub):
+                cb(data)
+                n += 1
+        return n
 
     def _callback(self, name: str, st: TopicStats):
         write = self.writer.write
         has_step = st.type in STEP_TYPES
         clock = self.node.get_clock() if self.use_node_clock else None
 
-        def cb(data: bytes) -> None:
+        def cb(data: bytes, info: Any = None) -> None:  # executors: cb(data) (EventsExecutor fails with info)
+            # log time: when the recorder took it (system clock). Not MessageInfo's received_timestamp:
+            # here it jumped back by up to 1.2 s between consecutive messages of one topic
             t = clock.now().nanoseconds if clock is not None else time.time_ns()
             st.received += 1
             if has_step:
@@ -280,63 +319,158 @@ class BagRecorder:
         return s
 
 
-def plant_params_json(values: dict[str, Any]) -> str:
-    """custom_data text of a plant-parameter snapshot (:data:`PLANT_PARAMS_KEY`): the model parameters
-    and ``mode`` of ``values`` (name -> Python value), as sorted JSON."""
-    from ehss_plant.param_specs import PLANT_NAMES
-
-    keep = set(PLANT_NAMES) | {'mode'}
-    return json.dumps({k: list(v) if isinstance(v, list | tuple) or hasattr(v, 'tolist') else v
-                       for k, v in values.items() if k in keep}, sort_keys=True)
+# ------------------------------------------------------------------------------------ the node
 
 
-def _declare(node: Any) -> dict[str, Any]:
-    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+class _TakenByTheLoop(CallbackGroup):
+    """A callback group no executor runs: the drain loop takes its subscriptions' messages itself
+    (:meth:`BagRecorder.take_all`), so the executor's wait sees only the parameter services and the
+    plant-parameter client."""
 
-    def d(name: str, default: Any, text: str, ptype: int | None = None) -> Any:
-        desc = ParameterDescriptor(description=text)
-        if ptype is not None:
-            desc.type = ptype
-        return node.declare_parameter(name, default, desc).value
+    def can_execute(self, entity: Any) -> bool:
+        return False
 
-    p = {
-        'output': d('output', '', 'bag folder to create (default bags/rec_<UTC time>)'),
-        'topics': d('topics', LAB_TOPICS, 'topics to record (relative names resolve in the namespace)',
-                    ParameterType.PARAMETER_STRING_ARRAY),
-        'all_topics': d('all_topics', False, 'also record every other message topic that appears'),
-        'compression': d('compression', 'zstd', 'chunk compression: zstd | lz4 | none'),
-        'chunk_interval': d('chunk_interval', 0.5, 'close a chunk after this many seconds [s] '
-                            '(bounds what SIGKILL loses)'),
-        'chunk_size': d('chunk_size', 1 << 20, 'close a chunk at this many uncompressed bytes'),
-        'overwrite': d('overwrite', False, 'replace an existing bag folder'),
-        'duration': d('duration', 0.0, 'stop after this many seconds [s] (0: until SIGINT/SIGTERM)'),
-        'queue_depth': d('queue_depth', 10000, 'subscription queue depth (keep-last): how many messages per '
-                         'topic may wait while the recorder is starved of CPU (10 s at 1 kHz)'),
-        'executor': d('executor', 'events', 'events (rclpy EventsExecutor, least CPU) | single '
-                      '(SingleThreadedExecutor)'),
-        'plant_node': d('plant_node', 'ehss_plant', 'plant node whose model parameters are stored in '
-                        'the bag for re-simulation (empty: none)'),
-    }
-    errors = []
-    if p['compression'] not in ('zstd', 'lz4', 'none'):
-        errors.append(f"compression must be zstd, lz4 or none, not {p['compression']!r}")
-    if not p['chunk_interval'] > 0:
-        errors.append(f"chunk_interval must be > 0 s, not {p['chunk_interval']}")
-    if p['chunk_size'] < 1024:
-        errors.append(f"chunk_size must be >= 1024 bytes, not {p['chunk_size']}")
-    if p['executor'] not in ('events', 'single'):
-        errors.append(f"executor must be events or single, not {p['executor']!r}")
-    if p['duration'] < 0:
-        errors.append(f"duration must be >= 0 s, not {p['duration']}")
-    if p['queue_depth'] < 1:
-        errors.append(f"queue_depth must be >= 1, not {p['queue_depth']}")
-    if not p['topics'] and not p['all_topics']:
-        errors.append('topics is empty and all_topics is false: nothing to record')
-    if errors:
-        raise ValueError('; '.join(errors))
-    if not p['output']:
-        p['output'] = time.strftime('bags/rec_%Y%m%d_%H%M%S', time.gmtime())
-    return p
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class _Loop:
+    """How the node takes its messages: ``drain`` (wait ``drain_period``, then take every queued message
+    of every topic, no per-message wake-up) or an rclpy executor (``events`` / ``single``). The drain
+    loop waits in the executor, which holds no subscription (:class:`_TakenByTheLoop`): a parameter
+    request or the plant-parameter client's answer is served as it comes."""
+
+    def __init__(self, node: Node, rec: BagRecorder, kind: str, period: float, executor: Any) -> None:
+        self.rec, self.kind, self.period = rec, kind, period
+        if kind == 'events':
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+            executor.add_node(node)  # moves the node from the executor it was in
+        self.executor = executor
+        self._next = time.monotonic()
+
+    def once(self, timeout: float) -> None:
+        """One wake-up: at most ``timeout`` s of waiting, then what is due."""
+        if self.kind != 'drain':
+            self.executor.spin_once(timeout_sec=timeout)
+            return
+        self._next += min(self.period, timeout)
+        now = time.monotonic()
+        if self._next < now - self.period:  # fell behind (CPU starvation): no burst of catch-up wake-ups
+            self._next = now
+        while (delay := self._next - now) > 0:
+            self.executor.spin_once(timeout_sec=delay)  # returns early only to serve a request
+            now = time.monotonic()
+        self.rec.take_all()
+
+
+def _lower_priority(node: Node, nice: int) -> None:
+    """Nice ``nice`` for this process (and its session group, ``realtime.set_niceness``), saying what was
+    done or refused."""
+    if nice <= 0:
+        return
+    done, refused = set_niceness(nice)
+    if done:
+        node.get_logger().info(f'scheduling priority lowered: {done}')
+    for why in refused:
+        node.get_logger().warning(f'refused: {why}')
+
+
+class RecorderNode(Node):
+    """``ros2 run ehss_record recorder``: a :class:`BagRecorder` on its own node, configured by the
+    parameter table ``RECORDER``; SIGINT/SIGTERM end the loop but not the context (:meth:`request_stop`),
+    so what DDS has delivered is still written."""
+
+    def __init__(self) -> None:
+        super().__init__('ehss_recorder', namespace='/ehss')
+        p = declare(self, RECORDER)
+        watch(self, RECORDER, on_change=self._on_change)
+        p['expect'] = [t for t in p['expect'] if t]
+        p['topics'] = [t for t in p['topics'] if t]
+        p['output'] = p['output'] or time.strftime('bags/rec_%Y%m%d_%H%M%S', time.gmtime())
+        self.cfg = p
+        self.stop: list[str] = []
+        self.loop: _Loop | None = None
+        try:
+            self.rec = BagRecorder(
+                self, p['output'], p['topics'], all_topics=p['all_topics'], compression=p['compression'],
+                chunk_interval=p['chunk_interval'], chunk_size=p['chunk_size'], overwrite=p['overwrite'],
+                queue_depth=p['queue_depth'], plant_node=p['plant_node'] or None,
+                use_node_clock=self.get_parameter('use_sim_time').value, expect=p['expect'],
+                callback_group=_TakenByTheLoop() if p['executor'] == 'drain' else None)
+        except BagError as exc:  # e.g. an output folder that cannot be created: bad start-up input
+            raise StartupError(str(exc)) from None
+
+    def _on_change(self, changed: dict[str, Any]) -> None:
+        self.cfg.update(changed)
+        if 'drain_period' in changed and self.loop is not None:
+            self.loop.period = float(changed['drain_period'])
+
+    def request_stop(self, why: str = 'signal') -> None:
+        """End the recording loop (the signal handler's hook); the bag is then finalised."""
+        self.stop.append(why)
+
+    def run(self, executor: Any) -> int:
+        """Record until SIGINT/SIGTERM, ``duration`` or a write error, drain, finalise; the exit code
+        (1 after a write error)."""
+        _lower_priority(self, self.cfg['nice'])
+        rec = self.rec
+        self.get_logger().info(f'recording {sorted(rec.wanted)} to {rec.path}')
+        print(json.dumps({'recorder_started': str(rec.path), 'expect': rec.expected}), flush=True)
+        self.loop = _Loop(self, rec, self.cfg['executor'], self.cfg['drain_period'], executor)
+        try:
+            self._record()
+        finally:
+            s = rec.close()
+            print(json.dumps({'recorder': s}), flush=True)
+        return 1 if s['error'] else 0
+
+    def _record(self) -> None:
+        """The recording loop: take messages, poll the graph every 0.1 s, say "ready" once every expected
+        topic is matched; then drain what DDS still holds."""
+        from rclpy.executors import ExternalShutdownException
+
+        rec, loop = self.rec, self.loop
+        duration = self.cfg['duration']
+        t_end = time.monotonic() + duration if duration > 0 else float('inf')
+        next_poll = 0.0
+        ready = _ReadyNote(rec)
+        try:
+            while self.context.ok() and not self.stop and time.monotonic() < t_end and rec.error is None:
+                loop.once(0.05)
+                now = time.monotonic()
+                if now >= next_poll:
+                    rec.poll()
+                    next_poll = now + 0.1
+                    ready.check(now)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        if self.context.ok():
+            rec.drain(loop.once)
+
+
+class _ReadyNote:
+    """Prints ``{"recorder_ready": ...}`` once every expected topic is matched, and until then
+    ``{"recorder_waiting_for": [...]}`` every 2 s."""
+
+    def __init__(self, rec: BagRecorder) -> None:
+        self.rec, self.ready, self.next_note = rec, False, 0.0
+
+    def check(self, now: float) -> None:
+        if self.ready:
+            return
+        missing = self.rec.unmatched()
+        self.ready = not missing
+        if self.ready:
+            print(json.dumps({'recorder_ready': str(self.rec.path), 'matched': self.rec.expected}),
+                  flush=True)
+        elif now >= self.next_note:
+            print(json.dumps({'recorder_waiting_for': missing}), flush=True)
+            self.next_note = now + 2.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -344,64 +478,9 @@ def main(argv: list[str] | None = None) -> int:
     import faulthandler
     import signal
 
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
-
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack
-    # SIGINT/SIGTERM end the loop but not the context, so what DDS has delivered is still written (drain)
-    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: stop.append(signum))
-    node = Node('ehss_recorder', namespace='/ehss')
-    rec = None
-    rc = 0
-    try:
-        try:
-            p = _declare(node)
-            rec = BagRecorder(node, p['output'], list(p['topics']), all_topics=p['all_topics'],
-                              compression=p['compression'], chunk_interval=p['chunk_interval'],
-                              chunk_size=p['chunk_size'], overwrite=p['overwrite'],
-                              queue_depth=p['queue_depth'], plant_node=p['plant_node'] or None,
-                              use_node_clock=node.get_parameter('use_sim_time').value)
-        except (ValueError, BagError, ParameterException) as exc:
-            node.get_logger().error(str(exc))
-            print(json.dumps({'recorder': {'error': str(exc)}}), flush=True)
-            return 2
-        node.get_logger().info(f'recording {sorted(rec.wanted)} to {rec.path}')
-        print(json.dumps({'recorder_ready': str(rec.path)}), flush=True)
-        if p['executor'] == 'events':
-            from rclpy.experimental import EventsExecutor
-            executor = EventsExecutor()
-        else:
-            from rclpy.executors import SingleThreadedExecutor
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        t_end = time.monotonic() + p['duration'] if p['duration'] > 0 else float('inf')
-        next_poll = 0.0
-        try:
-            while rclpy.ok() and not stop and time.monotonic() < t_end and rec.error is None:
-                executor.spin_once(timeout_sec=0.05)
-                now = time.monotonic()
-                if now >= next_poll:
-                    rec.poll()
-                    next_poll = now + 0.1
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        if rclpy.ok():
-            rec.drain(lambda timeout: executor.spin_once(timeout_sec=timeout))
-        rc = 1 if rec.error else 0
-    finally:
-        if rec is not None:
-            s = rec.close()
-            print(json.dumps({'recorder': s}), flush=True)
-            rc = 1 if s['error'] else rc
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node('ehss_recorder', RecorderNode, spin=lambda node, executor: node.run(executor),
+                    on_signal=lambda node: node.request_stop(), argv=argv)
 
 
 if __name__ == '__main__':

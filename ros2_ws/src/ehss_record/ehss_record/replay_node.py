@@ -5,22 +5,31 @@ spacing divided by ``rate``, optionally looping and filtered by topic, and optio
 
 The schedule is pure (:func:`schedule`); the loop is an absolute-deadline loop (sleep, then a short
 busy-wait) that checks ``rclpy.ok()``. On exit it prints one JSON line ``{"replay": {...}}`` with the
-count per topic and the lateness of the publications against their deadlines.
+count per topic and the lateness of the publications against their deadlines. The node's parameters are
+the table ``ehss_record.param_specs.REPLAY`` (docs/recording.md); bad start-up input exits 2 with one
+line on stderr, a bag that was damaged or cut is replayed as far as it reads and exits 3.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from rclpy.node import Node
 
+from ehss_common.node_main import run_node
+from ehss_common.parameters import StartupError, declare, watch
+from ehss_common.qos import lab_qos
 from ehss_record.bag import BagError, BagReader, RawMessage, message_class
+from ehss_record.param_specs import REPLAY
 
 BUSY_WAIT = 0.0005  #: [s] spin before each deadline instead of sleeping
+ACK_TIMEOUT = 5.0  #: [s] at the end, wait this long at most for subscribers to acknowledge every sample
 
 
 def schedule(log_times: Sequence[int], rate: float, start: float = 0.0) -> np.ndarray:
@@ -33,9 +42,11 @@ def schedule(log_times: Sequence[int], rate: float, start: float = 0.0) -> np.nd
     return start + (t - t[0]).astype(np.float64) * 1e-9 / rate
 
 
-def load_messages(bag: str, topics: Iterable[str] | None = None) -> list[RawMessage]:
-    """The bag's messages (optionally only ``topics``), sorted by log time (stable)."""
-    msgs = list(BagReader(bag).messages(list(topics) if topics else None))
+def load_messages(bag: str | BagReader, topics: Iterable[str] | None = None) -> list[RawMessage]:
+    """The bag's messages (optionally only ``topics``), sorted by log time (stable). Pass a
+    :class:`BagReader` to keep its ``report`` of what was skipped."""
+    reader = bag if isinstance(bag, BagReader) else BagReader(bag)
+    msgs = list(reader.messages(list(topics) if topics else None))
     msgs.sort(key=lambda m: m.log_time)
     return msgs
 
@@ -59,11 +70,13 @@ class Player:
         if clock_rate < 0:
             raise ValueError(f'clock_rate must be >= 0, not {clock_rate}')
         self.node, self.rate, self.loop, self.clock_rate = node, rate, loop, clock_rate
-        infos = BagReader(bag).topics()
+        reader = BagReader(bag)
+        infos = reader.topics()
         wanted = set(topics) if topics else None
         if wanted is not None and (unknown := wanted - set(infos)):
             raise BagError(f'topics {sorted(unknown)} are not in {bag} (it has {sorted(infos)})')
-        self.messages = load_messages(bag, topics)
+        self.messages = load_messages(reader, topics)
+        self.report = reader.report  #: what reading the bag skipped (damaged or cut files)
         if not self.messages:
             raise BagError(f'{bag} holds no messages to replay')
         self.offsets = schedule([m.log_time for m in self.messages], rate)
@@ -71,14 +84,13 @@ class Player:
         for name, info in infos.items():
             if wanted is not None and name not in wanted:
                 continue
-            qos = info.qos[0].to_rclpy() if info.qos else 10
+            qos = info.qos[0].to_rclpy() if info.qos else lab_qos()
             self.publishers[name] = node.create_publisher(message_class(info.type), name, qos)
         self.clock_pub = None
         if clock_rate > 0:
-            from rclpy.qos import QoSProfile
             from rosgraph_msgs.msg import Clock
 
-            self.clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
+            self.clock_pub = node.create_publisher(Clock, '/clock', lab_qos())
         self.counts = {n: 0 for n in self.publishers}
         self.lateness: list[float] = []
         self.loops = 0
@@ -91,6 +103,16 @@ class Player:
                 return True
             time.sleep(0.02)
         return False
+
+    def wait_acked(self, timeout: float) -> bool:
+        """Wait (at most ``timeout`` s in all) until every reliable publisher's samples are acknowledged
+        by its subscribers, so that none is lost when the node ends; False if some were not."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        pubs = [*self.publishers.values(), *([self.clock_pub] if self.clock_pub is not None else [])]
+        acked = [p.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic()))) for p in pubs]
+        return all(acked)
 
     def _publish_clock(self, t_ns: int) -> None:
         from rosgraph_msgs.msg import Clock
@@ -132,55 +154,70 @@ class Player:
                                 'max': round(float(lat.max()), 3)}}
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the replay node (parameters: bag, rate, loop, topics, clock_rate, wait_for_subscribers)."""
-    import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.node import Node
+class ReplayNode(Node):
+    """``ros2 run ehss_record replay``: a :class:`Player` on its own node, configured by the parameter
+    table ``REPLAY``. While it replays, a thread answers the node's parameter services."""
 
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = Node('ehss_replay', namespace='/ehss')
-
-    def d(name: str, default: Any, text: str, ptype: int | None = None) -> Any:
-        desc = ParameterDescriptor(description=text)
-        if ptype is not None:
-            desc.type = ptype
-        return node.declare_parameter(name, default, desc).value
-
-    rc = 0
-    player = None
-    try:
-        bag = d('bag', '', 'bag folder (or .mcap file) to replay')
-        rate = d('rate', 1.0, 'replay speed factor (2.0 = twice as fast)')
-        loop = d('loop', False, 'start again at the end until stopped')
-        topics = d('topics', [''], 'topics to replay (empty: all)', ParameterType.PARAMETER_STRING_ARRAY)
-        clock_rate = d('clock_rate', 0.0, 'publish /clock from the bag time at this rate [Hz] (0: off)')
-        wait_subs = d('wait_for_subscribers', 0, 'wait until each topic has this many subscribers')
-        wait_timeout = d('wait_timeout', 10.0, 'give up waiting for subscribers after this long [s]')
-        topics = [t for t in topics if t]
+    def __init__(self) -> None:
+        super().__init__('ehss_replay', namespace='/ehss')
+        p = declare(self, REPLAY)
+        watch(self, REPLAY)
+        self.cfg = p
+        topics = [t for t in p['topics'] if t]
         try:
-            if not bag:
-                raise ValueError('parameter bag is required (-p bag:=PATH)')
-            player = Player(node, bag, rate=rate, topics=topics or None, loop=loop, clock_rate=clock_rate)
-        except (ValueError, BagError) as exc:
-            node.get_logger().error(str(exc))
-            print(json.dumps({'replay': {'error': str(exc)}}), flush=True)
-            return 2
-        print(json.dumps({'replay_ready': bag, 'messages': len(player.messages)}), flush=True)
+            self.player = Player(self, p['bag'], rate=p['rate'], topics=topics or None, loop=p['loop'],
+                                 clock_rate=p['clock_rate'])
+        except BagError as exc:  # a bag that cannot be read at all: bad start-up input
+            raise StartupError(str(exc)) from None
+
+    def run(self, executor: Any) -> int:
+        """Replay (waiting for subscribers first if asked); the exit code: 3 when the bag was damaged."""
+        from rclpy.executors import ExternalShutdownException
+
+        player, rc = self.player, 0
+        warning = player.report.warning()
+        if warning:  # replay what could be read, say what was not, exit 3 (docs/recording.md)
+            self.get_logger().warning(f'replaying only what could be read: {warning}')
+            rc = 3
+        print(json.dumps({'replay_ready': self.cfg['bag'], 'messages': len(player.messages),
+                          'bag_warning': warning}), flush=True)
+        server = threading.Thread(target=_serve, args=(executor,), name='parameter services', daemon=True)
+        server.start()
         try:
-            if wait_subs > 0 and not player.wait_for_subscribers(wait_subs, wait_timeout, rclpy.ok):
-                node.get_logger().warning(f'not every topic has {wait_subs} subscribers; replaying anyway')
-            player.run(rclpy.ok)
-            time.sleep(0.2)  # let reliable publishers hand the last samples over
+            self._replay()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-    finally:
-        if player is not None:
-            print(json.dumps({'replay': player.summary()}), flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            server.join(2.0)
+            print(json.dumps({'replay': {**player.summary(), 'bag': player.report.to_dict()}}), flush=True)
+        return rc
+
+    def _replay(self) -> None:
+        wait_subs, ok = self.cfg['wait_for_subscribers'], self.context.ok
+        if wait_subs > 0 and not self.player.wait_for_subscribers(wait_subs, self.cfg['wait_timeout'], ok):
+            self.get_logger().warning(f'not every topic has {wait_subs} subscribers; replaying anyway')
+        self.player.run(ok)
+        if not self.player.wait_acked(ACK_TIMEOUT):
+            self.get_logger().warning(f'not every sample was acknowledged within {ACK_TIMEOUT:g} s: a '
+                                      'subscriber may miss the last messages')
+
+
+def _serve(executor: Any) -> None:
+    """Spin ``executor`` (the node's parameter services: the node has no subscriptions) until it is shut
+    down or the context ends."""
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the replay node (parameters: bag, rate, loop, topics, clock_rate, wait_for_subscribers,
+    wait_timeout)."""
+    return run_node('ehss_replay', ReplayNode, spin=lambda node, executor: node.run(executor), argv=argv)
 
 
 if __name__ == '__main__':

@@ -3,12 +3,13 @@
 :func:`load_traces` joins a bag's ``plant_state``, ``reference``, ``valve_command`` and
 ``controller_state`` on the plant step: one row per step of the last episode in the bag (a reset
 restarts the step counter; only the part after the last restart is kept). :func:`score` computes the
-objective of eq. (5.1) and the metrics with ``ehss_tuner.objective`` (the tuner's own scoring).
+objective of eq. (5.1) and the metrics with ``ehss_controller.objective`` (the tuner's own scoring).
 
 Conventions: t = (step - first step) * dt with dt from the recorded plant times; e1 = true (noise-free)
 position - r, the tracking error the paper plots; u = the commanded valve current of valve_command.
 Steps whose reference or command message was lost take the previous value (both are held signals);
-plant states lost are interpolated between their neighbours; ``Traces.info`` counts all of them.
+plant states lost are interpolated between their neighbours; ``BagTraces.info`` counts all of them;
+``BagTraces.bag_report`` says what reading the bag skipped (a damaged or cut file).
 """
 
 from __future__ import annotations
@@ -19,12 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from ehss_record.bag import BagError, BagReader
+from ehss_controller.objective import metrics
+from ehss_record.bag import BagError, BagReader, BagReport
+from ehss_record.steps import last_episode, last_per_step
 
 
 @dataclass
-class Traces:
-    """Aligned per-step arrays of one run."""
+class BagTraces:
+    """Aligned per-step arrays of one recorded run (the bag-side counterpart of
+    ``ehss_controller.closed_loop.Traces``, which holds a simulated batch)."""
 
     path: str
     label: str
@@ -39,17 +43,12 @@ class Traces:
     saturated: np.ndarray | None = None
     dt: float = 1e-3
     info: dict[str, Any] = field(default_factory=dict)
+    bag_report: BagReport | None = None  #: what reading the bag skipped (damaged or cut files)
 
 
 def _topic(topics: set[str], base: str) -> str | None:
     hits = sorted(t for t in topics if t.rsplit('/', 1)[-1] == base)
     return hits[0] if hits else None
-
-
-def last_episode(steps: np.ndarray) -> int:
-    """Index where the last run of increasing steps starts (after the last reset)."""
-    drops = np.nonzero(np.diff(steps.astype(np.int64)) < 0)[0]
-    return int(drops[-1] + 1) if drops.size else 0
 
 
 def _hold_fill(v: np.ndarray) -> tuple[np.ndarray, int]:
@@ -67,7 +66,8 @@ def _hold_fill(v: np.ndarray) -> tuple[np.ndarray, int]:
     return v, n
 
 
-def load_traces(path: str | os.PathLike, label: str | None = None, duration: float | None = None) -> Traces:
+def load_traces(path: str | os.PathLike, label: str | None = None,
+                duration: float | None = None) -> BagTraces:
     """Traces of the last episode recorded in a bag (only t <= ``duration`` if given)."""
     reader = BagReader(path)
     topics = set(reader.topics())
@@ -81,16 +81,15 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
         'controller_state': {'step': [], 'saturated': [], 'controller': []},
     }
     by_topic = {v: k for k, v in names.items() if v}
-    for raw, msg in BagReader(path).decoded(list(by_topic)):
+    for raw, msg in reader.decoded(list(by_topic)):
         c = cols[by_topic[raw.topic]]
         for f in c:
             c[f].append(getattr(msg, f))
     ps = {k: np.asarray(v) for k, v in cols['plant_state'].items()}
     i0 = last_episode(ps['step'])
     ps = {k: v[i0:] for k, v in ps.items()}
-    # keep the last message per step (a lockstep plant republishes a state after a timeout)
-    steps, first_idx = np.unique(ps['step'][::-1], return_index=True)
-    idx = len(ps['step']) - 1 - first_idx
+    idx = last_per_step(ps['step'])
+    steps = ps['step'][idx]
     ps = {k: v[idx] for k, v in ps.items()}
     # plant states lost in transport: put them back on the step grid, interpolated (counted in info)
     full = np.arange(int(steps[0]), int(steps[-1]) + 1)
@@ -141,23 +140,20 @@ def load_traces(path: str | os.PathLike, label: str | None = None, duration: flo
         steps_k, t, u, r, e1, true_pos = (a[keep] for a in (steps_k, t, u, r, e1, true_pos))
         sat = None if sat is None else sat[keep]
         sl = np.arange(sl.start, sl.stop)[keep]
-    return Traces(path=str(path), label=label or controller or os.path.basename(str(path)),
+    return BagTraces(path=str(path), label=label or controller or os.path.basename(str(path)),
                   controller=controller, step=steps_k, t=t, position=ps['position'][sl].astype(float),
                   true_position=true_pos, r=r,
                   u=u, e1=e1, saturated=None if sat is None else np.nan_to_num(sat).astype(bool), dt=dt,
                   info={'filled_commands': n_u, 'filled_references': n_r, 'steps': int(steps_k.size),
-                        'interpolated_states': missing_states, 'nonfinite_from_step': nonfinite_from})
+                        'interpolated_states': missing_states, 'nonfinite_from_step': nonfinite_from},
+                  bag_report=reader.report)
 
 
-def score(tr: Traces) -> dict[str, float]:
-    """Objective (eq. 5.1, 0.01 s samples of e1^2 + u^2) and metrics via ehss_tuner.objective."""
-    from ehss_tuner import objective as obj
-
+def score(tr: BagTraces) -> dict[str, float]:
+    """Objective (eq. 5.1, 0.01 s samples of e1^2 + u^2) and metrics via ehss_controller.objective."""
     if np.isnan(tr.r).all():
         raise BagError(f'{tr.path}: the bag holds no reference for this run')
-    m = obj.metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated)
-    out = {'objective': float(obj.objective(tr.t, tr.e1, tr.u))}
-    out.update({k: float(v) for k, v in m.items()})
+    out = {k: float(v) for k, v in metrics(tr.t, tr.e1, tr.u, r=tr.r, saturated=tr.saturated).items()}
     out['duration'] = float(tr.t[-1]) if tr.t.size else 0.0
     out['steps'] = int(tr.t.size)
     return out

@@ -87,6 +87,44 @@ def _greedy_kernel(X, f, trial, idx, Z, fz):  # pragma: no cover - jitted
             trial[i] += 1
 
 
+def _check_box(lower, upper, log_scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, log flags) as arrays; ValueError with the reason for an unusable box."""
+    lo = np.asarray(lower, dtype=float).ravel()
+    hi = np.asarray(upper, dtype=float).ravel()
+    if lo.size == 0 or lo.shape != hi.shape:
+        raise ValueError(f'lower and upper must be non-empty, equal length (got {lo.size}, {hi.size})')
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError('bounds must be finite')
+    if np.any(hi <= lo):
+        bad = np.flatnonzero(hi <= lo).tolist()
+        raise ValueError(f'upper must be > lower in every dimension (empty or inverted at {bad})')
+    d = lo.size
+    logs = np.zeros(d, dtype=bool) if log_scale is None or len(log_scale) == 0 else np.asarray(
+        log_scale, dtype=bool).ravel()
+    if logs.size != d:
+        raise ValueError(f'log_scale must have {d} entries (got {logs.size})')
+    if np.any(logs & (lo <= 0.0)):
+        raise ValueError('log-scale dimensions need lower > 0')
+    return lo, hi, logs
+
+
+def _check_options(colony_size, variant, max_cycles, max_evaluations, limit, patience, gabc_c) -> None:
+    """ValueError with the reason for an unusable option of :class:`ABC`."""
+    checks = (
+        (int(colony_size) < 4, f'colony_size must be >= 4 (two food sources); got {colony_size}'),
+        (variant not in ('abc', 'gabc'), f"variant must be 'abc' or 'gabc' (got {variant!r})"),
+        (max_cycles is not None and int(max_cycles) < 1,
+         f'max_cycles must be >= 1 or None (got {max_cycles})'),
+        (max_cycles is None and not max_evaluations, 'give max_cycles or max_evaluations (or both)'),
+        (limit is not None and int(limit) < 0, f'limit must be >= 0 (got {limit})'),
+        (patience is not None and int(patience) < 1, f'patience must be >= 1 (got {patience})'),
+        (not gabc_c >= 0.0, f'gabc_c must be >= 0 (got {gabc_c})'),
+    )
+    for bad, why in checks:
+        if bad:
+            raise ValueError(why)
+
+
 @dataclass
 class CycleRecord:
     """State after one full cycle (employed + onlooker + scout)."""
@@ -158,36 +196,9 @@ class ABC:
         patience: int | None = None,
         min_delta: float = 0.0,
     ) -> None:
-        lo = np.asarray(lower, dtype=float).ravel()
-        hi = np.asarray(upper, dtype=float).ravel()
-        if lo.size == 0 or lo.shape != hi.shape:
-            raise ValueError(f'lower and upper must be non-empty, equal length (got {lo.size}, {hi.size})')
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError('bounds must be finite')
-        if np.any(hi <= lo):
-            bad = np.flatnonzero(hi <= lo).tolist()
-            raise ValueError(f'upper must be > lower in every dimension (empty or inverted at {bad})')
+        lo, hi, logs = _check_box(lower, upper, log_scale)
+        _check_options(colony_size, variant, max_cycles, max_evaluations, limit, patience, gabc_c)
         d = lo.size
-        logs = np.zeros(d, dtype=bool) if log_scale is None or len(log_scale) == 0 else np.asarray(
-            log_scale, dtype=bool).ravel()
-        if logs.size != d:
-            raise ValueError(f'log_scale must have {d} entries (got {logs.size})')
-        if np.any(logs & (lo <= 0.0)):
-            raise ValueError('log-scale dimensions need lower > 0')
-        if int(colony_size) < 4:
-            raise ValueError(f'colony_size must be >= 4 (two food sources); got {colony_size}')
-        if variant not in ('abc', 'gabc'):
-            raise ValueError(f"variant must be 'abc' or 'gabc' (got {variant!r})")
-        if max_cycles is not None and int(max_cycles) < 1:
-            raise ValueError(f'max_cycles must be >= 1 or None (got {max_cycles})')
-        if max_cycles is None and not max_evaluations:
-            raise ValueError('give max_cycles or max_evaluations (or both)')
-        if limit is not None and int(limit) < 0:
-            raise ValueError(f'limit must be >= 0 (got {limit})')
-        if patience is not None and int(patience) < 1:
-            raise ValueError(f'patience must be >= 1 (got {patience})')
-        if not gabc_c >= 0.0:
-            raise ValueError(f'gabc_c must be >= 0 (got {gabc_c})')
 
         self.dim = d
         self.sn = int(colony_size) // 2
@@ -315,22 +326,20 @@ class ABC:
         if f[k] < self.best_f:
             self.best_f = float(f[k])
             self.best_z = z[k].copy()
+        self._apply(idx, z, f)
+        if self._phase != 'done':
+            self._check_stop()
+
+    def _apply(self, idx: np.ndarray, z: np.ndarray, f: np.ndarray) -> None:
+        """Apply the told batch of the current phase and move to the next phase."""
         phase = self._phase
         if phase == 'init':
-            self._X[:] = z
-            self._f[:] = f
-            self._trial[:] = 0
-            if z.shape[0] < self.sn:  # budget ended inside initialisation
-                self._X = self._X[: z.shape[0]]
-                self._f = self._f[: z.shape[0]]
-                self._trial = self._trial[: z.shape[0]]
+            n = z.shape[0]  # fewer than SN when the budget ended inside initialisation
+            self._X, self._f, self._trial = z.copy(), f.copy(), np.zeros(n, dtype=np.int64)
             self._phase = 'employed'
-        elif phase == 'employed':
+        elif phase in ('employed', 'onlooker'):
             _greedy_kernel(self._X, self._f, self._trial, idx, z, f)
-            self._phase = 'onlooker'
-        elif phase == 'onlooker':
-            _greedy_kernel(self._X, self._f, self._trial, idx, z, f)
-            self._phase = 'scout'
+            self._phase = 'onlooker' if phase == 'employed' else 'scout'
         elif phase == 'scout':
             i = int(idx[0])
             self._X[i] = z[0]
@@ -338,8 +347,8 @@ class ABC:
             self._trial[i] = 0
             self._scouts_this_cycle += 1
             self._end_cycle()
-        if self._phase == 'done':
-            return
+
+    def _check_stop(self) -> None:
         if self._stop_requested:
             self._finish(self._stop_requested)
         elif self.target is not None and self.best_f <= self.target:
@@ -437,16 +446,22 @@ class ABC:
         *,
         batch: bool = True,
         callback: Callable[[CycleRecord], object] | None = None,
+        cancel: Callable[[], bool] | None = None,
     ) -> ABCResult:
         """Minimise ``func`` until a stop criterion holds.
 
         ``batch=True``: ``func(X)`` gets a whole phase, shape (m, D), and returns m values.
         ``batch=False``: ``func(x)`` gets one point, shape (D,), and returns a float.
         ``callback(record)`` is called after every cycle; a truthy return stops the run.
+        ``cancel()`` is checked before every phase; true ends the run with ``stop_reason = 'cancelled'``
+        (an evaluator that is cancelled inside a phase raises; call :meth:`stop` and :meth:`result` then).
         """
         self._cycle_hook = callback
         try:
             while not self.done:
+                if cancel is not None and cancel():
+                    self.stop('cancelled')
+                    break
                 X = self.ask()
                 if X.shape[0] == 0:
                     break
@@ -495,7 +510,8 @@ def minimize(
     seed: int | np.random.Generator,
     batch: bool = True,
     callback: Callable[[CycleRecord], object] | None = None,
+    cancel: Callable[[], bool] | None = None,
     **options,
 ) -> ABCResult:
     """Convenience wrapper: ``ABC(lower, upper, seed=seed, **options).run(func, ...)``."""
-    return ABC(lower, upper, seed=seed, **options).run(func, batch=batch, callback=callback)
+    return ABC(lower, upper, seed=seed, **options).run(func, batch=batch, callback=callback, cancel=cancel)

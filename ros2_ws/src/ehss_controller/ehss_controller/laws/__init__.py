@@ -1,8 +1,12 @@
-"""Control laws of ehss-hil: adaptive backstepping (the paper's), sliding mode, PID (pure, numba).
+"""Control laws of ehss-hil (pure, numba): adaptive backstepping, sliding mode, PID, the 1 kHz
+sampled-data backstepping and the paper's backstepping as printed.
 
 Public contract (used by the controller node, the closed-loop simulator and the tuner):
 
-- ``LAW_IDS`` / ``LAW_NAMES``: ``backstepping`` 0, ``smc`` 1, ``pid`` 2 (3 reserved).
+- ``LAW_IDS`` / ``LAW_NAMES``: ``backstepping`` 0 (the paper's design re-derived so that it adapts),
+  ``smc`` 1, ``pid`` 2, ``backstepping_dt`` 3 (designed for the 1 kHz loop), ``backstepping_paper`` 4
+  (the paper's law as printed; defaults = the lab's re-read ``PAPER_REREAD``, the literal reading with its
+  Table 2 gains = ``PAPER_BACKSTEPPING``).
 - ``GAIN_TABLE[law]``: gain specs (name, default, range, unit, description, tuner range) in kernel order;
   ``gain_vector``, ``gain_names``, ``check_gain``.
 - ``control_step(law_id, meas(3), ref(4), gains, cstate, nominal, dt) -> (u, u_unlimited)`` [A]: one
@@ -22,9 +26,11 @@ import numpy as np
 
 from .backstepping import backstepping_step
 from .backstepping_dt import backstepping_dt_step
+from .backstepping_paper import backstepping_paper_step
 from .common import (
     BACKSTEPPING,
     BACKSTEPPING_DT,
+    BACKSTEPPING_PAPER,
     C_BUMP_TAU,
     C_OFFSET,
     C_U_PREV,
@@ -37,6 +43,7 @@ from .common import (
     LAW_NAMES,
     N_NOMINAL,
     PAPER_BACKSTEPPING,
+    PAPER_REREAD,
     PID,
     PID_KD,
     PID_KI,
@@ -55,8 +62,9 @@ from .pid import I_SLOT, pid_after_limit, pid_step
 from .smc import smc_step
 
 __all__ = [
-    'BACKSTEPPING', 'SMC', 'PID', 'LAW_IDS', 'LAW_NAMES', 'GAIN_TABLE', 'GainSpec', 'ESTIMATE_NAMES',
-    'ESTIMATE_SLOTS', 'CSTATE_SIZE', 'N_NOMINAL', 'DEFAULT_CURRENT_LIMIT', 'PAPER_BACKSTEPPING',
+    'BACKSTEPPING', 'SMC', 'PID', 'BACKSTEPPING_DT', 'BACKSTEPPING_PAPER', 'LAW_IDS', 'LAW_NAMES',
+    'GAIN_TABLE', 'GainSpec', 'ESTIMATE_NAMES', 'ESTIMATE_SLOTS', 'CSTATE_SIZE', 'N_NOMINAL',
+    'DEFAULT_CURRENT_LIMIT', 'PAPER_BACKSTEPPING', 'PAPER_REREAD',
     'law_id', 'law_name', 'gain_names', 'gain_vector', 'check_gain', 'nominal_vector', 'limit_current',
     'control_step', 'law_output', 'init_cstate', 'reset_cstate', 'bumpless_init', 'estimates',
 ]
@@ -74,6 +82,8 @@ def law_output(law: int, meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
         return pid_step(meas, ref, gains, cstate, nominal, dt)
     if law == BACKSTEPPING_DT:
         return backstepping_dt_step(meas, ref, gains, cstate, nominal, dt)
+    if law == BACKSTEPPING_PAPER:
+        return backstepping_paper_step(meas, ref, gains, cstate, nominal, dt)
     return math.nan
 
 
@@ -97,7 +107,7 @@ def control_step(law: int, meas: np.ndarray, ref: np.ndarray, gains: np.ndarray,
 
 
 def init_cstate() -> np.ndarray:
-    """Fresh controller state: estimates theta_hat = theta_d_hat = 0 (beta_hat = nominal kl), integrator 0."""
+    """Fresh controller state: every adaptive estimate 0 (the nominal model), integrators 0."""
     return np.zeros(CSTATE_SIZE, dtype=np.float64)
 
 
@@ -137,15 +147,18 @@ def estimates(law: str | int, cstate: np.ndarray) -> tuple[tuple[str, ...], np.n
 
 
 def _refresh_jit_cache() -> None:
-    """Recompile cached kernels when any law source changed (numba only checks a function's own file)."""
+    """Recompile cached kernels when any law source (or the plant model whose valve helpers they inline)
+    changed (numba only checks a function's own file)."""
     import sys
     from pathlib import Path
+
+    import ehss_plant.model as plant_model
 
     from .._jitcache import jitted_in, refresh
 
     here = Path(__file__).resolve().parent
     mods = [m for name, m in sys.modules.items() if name.startswith(__name__ + '.') or name == __name__]
-    refresh(jitted_in(*mods), here.glob('*.py'), 'laws')
+    refresh(jitted_in(*mods), [*here.glob('*.py'), Path(plant_model.__file__)], 'laws')
 
 
 _refresh_jit_cache()

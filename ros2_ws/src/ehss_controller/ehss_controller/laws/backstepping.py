@@ -1,25 +1,21 @@
-"""Adaptive backstepping of the paper (section 3: eqs. 2.4, 3.3, 3.6-3.10, 3.16, adaptation 3.8).
+"""Adaptive backstepping of the paper's section 3, re-derived so that its adaptation adapts (law id 0).
 
-Resolutions of the garbled/missing pieces (each a named option where the paper admits several readings;
-``common.PAPER_BACKSTEPPING`` is the most literal configuration). See docs/controllers.md.
+Same coordinates, surface and Lyapunov function as the paper (eqs. 2.4, 3.6, 3.7, 3.13), with the two
+constant unknowns of (2.1) estimated from their coefficients in V_dot (docs/controllers.md, "Adaptive
+backstepping", equations B1-B9):
 
-- alpha4..alpha6 (eq. 3.6) are the coefficients of h(e) = alpha4 e1 + alpha5 e2 + alpha6 e3 (eq. 3.7);
-  the alpha1..alpha3 of (3.9), (3.12), (3.17) are read as the same numbers (alpha3 == alpha6 in 3.9).
-- gamma6 = gamma7 = gamma1 (the gain the ABC tunes).
-- e3 = f(xi) - r_ddot with f(xi) = (S xi3 - b0 xi2 - beta_hat xi1)/mt computed from the measured states
-  with the nominal model (acceleration is not measured); beta_hat = kl + theta_hat . phi(xi).
-- phi(xi) = (xi1^2, xi2^2, xi3^2) of eq. (3.1); the constant nominal stiffness kl is known, the contact
-  term theta . phi and dkl are the unknowns.
-- g(e, xi) (3.7) gets the alpha6 the printed b0 S / mt^2 xi3 term lacks, the known kl terms of e3_dot and
-  -alpha6 r_dddot (3.3 prints r_ddot where the derivative of e3 = f - r_ddot gives r_dddot); b0/mt^2
-  (not b0/mt) multiplies beta xi1, as differentiating f gives.
-- Phi(xi, theta_hat) (never defined) is the bound of the remaining estimate terms of (3.15):
-  |A1 theta_hat.phi xi1 - A2 theta_hat.phi xi2| + |A3 xi3|/(1 + gamma |u_prev|) + alpha6 dF1 |beta_hat xi1|,
-  with A3 = 4 B S alpha alpha6 / (mt Vt) (the printed A3 lacks the leakage alpha).
-- v: the bracket of (3.16) (option ``bracket``=1 gives 3.10) times a switching factor of h
-  (option ``sign_mode``: as printed / sign / sat / tanh with width epsilon), minus k_sigma h.
-- u = mt Vt v / (4 alpha6 S B k min(sqrt(Pd - xi3), sqrt(Pd + xi3)))  (eq. 3.9, radicand floored).
-- The current limit is applied by the dispatcher (``laws.control_step``), not here.
+- d_hat: the velocity-level disturbance d; the surfaces use e1_dot = xi2 + d_hat (e2 = xi2 + d_hat - r_dot);
+- dkl_hat: the stiffness error, beta_hat = kl + dkl_hat, in e3 = f_hat(xi) - r_ddot with
+  f_hat = (S xi3 - b0 xi2 - beta_hat xi1)/mt; its regressor is xi1 (the spring force beta xi1);
+- update laws (B7): d_hat_dot = gamma1 Y_d + omega_d^2 e_o (the coefficient of d_tilde in V_dot plus the
+  prediction error e_o of the position channel, ``common.disturbance_observer``: composite adaptation),
+  dkl_hat_dot = gamma1 gamma_k Y_k, projected onto |d_hat| <= d_max, |dkl_hat| <= dkl_max, the gradient
+  terms frozen while the previous command was clipped by the current limit;
+- u cancels the known part g(e, xi) of h_dot instead of dominating |g| with sign(h): the valve flow that
+  gives h_dot = -s - k_sigma h is inverted exactly (``common.valve_inverse``), so the
+  holding current comes from the model, not from a standing surface error.
+
+The current limit is applied by the dispatcher (``laws.control_step``), not here.
 """
 from __future__ import annotations
 
@@ -29,17 +25,13 @@ import numba
 import numpy as np
 
 from .common import (
-    BS_ADAPT_MODE,
-    BS_BRACKET,
+    BS_DKL_MAX,
     BS_DMAX,
-    BS_EPS,
-    BS_FMAX,
-    BS_FMAX_MODE,
     BS_GAMMA1,
+    BS_GAMMA_K,
     BS_KSIGMA,
     BS_LAMBDA,
-    BS_PHI_SCALE,
-    BS_SIGN_MODE,
+    BS_OMEGA_D,
     C_E1,
     C_E2,
     C_E3,
@@ -55,108 +47,73 @@ from .common import (
     N_MT,
     N_PD,
     N_S,
+    N_UMAX,
     N_VT,
+    alphas,
+    disturbance_observer,
     f_accel,
-    switch_fn,
+    project,
+    valve_inverse,
 )
 
-# theta_hat in cstate[C_LAW:C_LAW+3], theta_d_hat in cstate[C_LAW+3:C_LAW+6]
-TH = C_LAW
-THD = C_LAW + 3
-
-
-@numba.njit(cache=True)
-def alphas(lam: float):
-    """(alpha4, alpha5, alpha6) of eq. (3.6) for design parameter lambda."""
-    return 1.5 + lam, 1.0 + 1.0 / lam**3 + 0.5 / lam, 1.0 / lam**4
+DH = C_LAW          # d_hat [m/s]
+KH = C_LAW + 1      # dkl_hat [N/m]
+KH_DOT = C_LAW + 2  # dkl_hat_dot of the last update [N/(m s)]
+XH = C_LAW + 3      # observer: xi1_hat, previous velocity, d_hat_dot (common.disturbance_observer)
 
 
 @numba.njit(cache=True)
 def backstepping_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, cstate: np.ndarray,
                       nominal: np.ndarray, dt: float) -> float:
-    """Adaptive backstepping law (eqs. 3.6-3.10/3.16, 3.9): unlimited valve current u [A].
+    """Adaptive backstepping (B1-B9): unlimited valve current u [A].
 
-    Updates in cstate: errors e1..e3, h, and theta_hat / theta_d_hat by one explicit Euler step of (3.8)."""
+    Updates in cstate: d_hat, dkl_hat (one explicit Euler step of B7 with projection, frozen while the
+    previous command was clipped), the errors e1..e3 and the surface h."""
     xi1, xi2, xi3 = meas[0], meas[1], meas[2]
     r, r1, r2, r3 = ref[0], ref[1], ref[2], ref[3]
     lam = gains[BS_LAMBDA]
-    gam = gains[BS_GAMMA1]
     ksig = gains[BS_KSIGMA]
-    dmax = gains[BS_DMAX]
-    fmax = gains[BS_FMAX]
-    eps = gains[BS_EPS]
-    sign_mode = int(gains[BS_SIGN_MODE])
-    fmax_mode = int(gains[BS_FMAX_MODE])
-    adapt_mode = int(gains[BS_ADAPT_MODE])
-    bracket = int(gains[BS_BRACKET])
-
     B, Vt, S, mt = nominal[N_B], nominal[N_VT], nominal[N_S], nominal[N_MT]
-    b0, kl, k, pd = nominal[N_B0], nominal[N_KL], nominal[N_K], nominal[N_PD]
+    b0, kl = nominal[N_B0], nominal[N_KL]
     a4, a5, a6 = alphas(lam)
 
-    # regressor phi(xi) (eq. 3.1), optionally normalised
-    if int(gains[BS_PHI_SCALE]) == 1:
-        p1 = (xi1 / 0.1) ** 2
-        p2 = (xi2 / 0.1) ** 2
-        p3 = (xi3 / pd) ** 2
-    else:
-        p1 = xi1 * xi1
-        p2 = xi2 * xi2
-        p3 = xi3 * xi3
-    bth = cstate[TH] * p1 + cstate[TH + 1] * p2 + cstate[TH + 2] * p3      # theta_hat . phi
-    beta_hat = kl + bth
-    beta_d_hat = kl / mt + cstate[THD] * p1 + cstate[THD + 1] * p2 + cstate[THD + 2] * p3  # ~ beta/mt
-
-    # errors (eq. 2.4) with f(xi) from the nominal model and measured states
+    dh = cstate[DH]
+    kh = cstate[KH]
+    beta_hat = kl + kh
+    f_hat = f_accel(xi1, xi2, xi3, beta_hat, nominal)
+    # errors (B1): e1_dot = xi2 + d_hat - r_dot, e2_dot = f_hat - r_ddot (certainty equivalence)
     e1 = xi1 - r
-    e2 = xi2 - r1
-    e3 = f_accel(xi1, xi2, xi3, beta_hat, nominal) - r2
-    h = a4 * e1 + a5 * e2 + a6 * e3
+    e2 = xi2 + dh - r1
+    e3 = f_hat - r2
+    s = e2 + lam * e1
+    h = a4 * e1 + a5 * e2 + a6 * e3                                  # eq. (3.7)
 
-    # bounds of Delta F1..F3 (eq. 3.5)
-    if fmax_mode == 0:
-        f1, f2, f3 = fmax, fmax**3, fmax
-    else:
-        f1 = fmax / mt**2
-        f2 = (2.0 * b0 * fmax + fmax * fmax) / mt**2
-        f3 = S * fmax / mt**2
+    # update laws (B7): the coefficients of d_tilde and dkl_tilde in V_dot
+    yd = e1 + s / lam**3 + h * (a4 - a6 * beta_hat / mt)
+    yk = (xi1 / mt) * (-s / lam**4 + h * (a6 * b0 / mt - a5))
 
-    c_h = 4.0 * B * S * S / (mt * Vt)
-    g = (e2 + lam * e1 + a4 * e2 + a5 * e3
-         + a6 * (b0 * b0 / mt**2 - c_h) * xi2 - a6 * b0 * S / mt**2 * xi3
-         + a6 * (b0 * kl / mt**2) * xi1 - a6 * (kl / mt) * xi2 - a6 * r3)
-    A1 = a6 * b0 / mt**2
-    A2 = a6 / mt
-    A3 = 4.0 * B * S * nominal[N_ALPHA] * a6 / (mt * Vt)
-    u_prev = cstate[C_U_PREV]
-    Phi = (abs(A1 * bth * xi1 - A2 * bth * xi2) + abs(A3 * xi3) / (1.0 + nominal[N_GAMMA] * abs(u_prev))
-           + a6 * f1 * abs(beta_hat * xi1))
-    robust = abs(g) + abs(a4 - a6 * beta_d_hat) * dmax + Phi
-    ftrm = a6 * abs(xi3) * f3 + a6 * abs(xi2) * f2
-    sw = switch_fn(h, sign_mode, eps)
-    if bracket == 0:
-        v = -sw * (robust + ftrm) - ksig * h                          # eq. (3.16)
-    else:
-        v = -sw * robust + ftrm - ksig * h                            # eq. (3.10)
+    # control (B5): alpha6 e3_dot = -s - k_sigma h - alpha4 e2 - alpha5 e3, with
+    # e3_dot = (S/mt) xi3_dot - (b0/mt) f_hat - (beta_hat/mt)(xi2 + d_hat) - (dkl_hat_dot/mt) xi1 - r_dddot;
+    # the estimates' rates are those of the last update, so the output depends on the state at entry only
+    e3_dot = (-s - ksig * h - a4 * e2 - a5 * e3) / a6
+    xi3_dot = (mt / S) * (e3_dot + (b0 * f_hat + beta_hat * (xi2 + dh) + cstate[KH_DOT] * xi1) / mt + r3)
+    q = xi3_dot * Vt / (4.0 * B) + S * xi2                           # valve flow that gives it [m^3/s]
+    u = valve_inverse(q, xi3, nominal[N_K], nominal[N_ALPHA], nominal[N_GAMMA], nominal[N_PD])
+    if not (math.isfinite(u) and math.isfinite(yd) and math.isfinite(yk)):
+        # an overflow (an absurd measurement, e.g. 1e300 m): mark the estimates invalid instead of letting the
+        # projection hide it, so a caller can roll the state back (the node does); the dispatcher holds u = 0
+        cstate[DH] = math.nan
+        cstate[KH] = math.nan
+        return math.nan
 
-    # eq. (3.9): min of the two square roots = sqrt(Pd - |xi3|), floored
-    rad = pd - abs(xi3)
-    if rad < 1e-4 * pd:
-        rad = 1e-4 * pd
-    u = mt * Vt * v / (4.0 * a6 * S * B * k * math.sqrt(rad))
-
-    # adaptation (eq. 3.8), explicit Euler over one control period
-    if adapt_mode != 2 and gam != 0.0:
-        grad = A1 * h * xi1 - A2 * h * xi2
-        drift = a6 * f1 * abs(xi1) if adapt_mode == 0 else 0.0
-        cstate[TH] += dt * gam * (grad + drift) * p1
-        cstate[TH + 1] += dt * gam * (grad + drift) * p2
-        cstate[TH + 2] += dt * gam * (grad + drift) * p3
-        if adapt_mode == 0:
-            cstate[THD] -= dt * gam * a6 * p1 * dmax
-            cstate[THD + 1] -= dt * gam * a6 * p2 * dmax
-            cstate[THD + 2] -= dt * gam * a6 * p3 * dmax
-
+    if dt > 0.0:
+        # gradient terms frozen while the last command was clipped (the cancellation behind B7 fails there)
+        lim = nominal[N_UMAX]
+        grad = 0.0 if lim > 0.0 and abs(cstate[C_U_PREV]) >= lim * (1.0 - 1e-12) else gains[BS_GAMMA1]
+        disturbance_observer(cstate, DH, XH, xi1, xi2, gains[BS_OMEGA_D], gains[BS_DMAX], dt, grad * yd)
+        kh_new = project(kh + dt * grad * gains[BS_GAMMA_K] * yk, gains[BS_DKL_MAX])
+        cstate[KH_DOT] = (kh_new - kh) / dt
+        cstate[KH] = kh_new
     cstate[C_E1] = e1
     cstate[C_E2] = e2
     cstate[C_E3] = e3

@@ -33,7 +33,7 @@ from .common import (
     BSD_C3,
     BSD_DMAX,
     BSD_EPS,
-        BSD_GAMMA_TH,
+    BSD_GAMMA_TH,
     BSD_KR,
     BSD_OMEGA_D,
     BSD_SIGMA,
@@ -56,6 +56,9 @@ from .common import (
     N_S,
     N_UMAX,
     N_VT,
+    disturbance_observer,
+    project,
+    valve_inverse,
 )
 
 #: regressor scales: position X0 [m], velocity V0 [m/s], pressure P0 [Pa] (10 MPa)
@@ -68,8 +71,7 @@ N_THETA = 5
 # cstate layout of this law (C_LAW .. CSTATE_SIZE - 1)
 DH = C_LAW                  # d_hat [m/s]
 TH = C_LAW + 1              # theta_hat[0..4] [m/s^2]
-XH = C_LAW + 1 + N_THETA    # observer position xi1_hat [m] (XH = V_PREV = 0 exactly: not yet initialised)
-V_PREV = XH + 1             # previous measured velocity [m/s] (trapezoidal observer prediction)
+XH = C_LAW + 1 + N_THETA    # observer: xi1_hat, previous velocity, d_hat_dot (common.disturbance_observer)
 DH_DOT = XH + 2             # d_hat_dot of the last observer update [m/s^2]
 
 
@@ -83,81 +85,10 @@ def regressor(xi1: float, xi2: float, xi3: float):
 
 
 @numba.njit(cache=True)
-def valve_inverse(q: float, xi3: float, k: float, alpha: float, gamma: float, pd: float) -> float:
-    """Current u [A] whose valve flow minus leakage equals q [m^3/s] at load pressure xi3 [Pa] (D7):
-
-    k u sqrt(Pd - sign(u) xi3) - alpha xi3 / (1 + gamma |u|) = q, solved exactly (one quadratic per
-    direction) so the law does not close an algebraic loop through the last command u_prev. Radicands are
-    floored at 1e-4 Pd as in ``common.valve_gain``."""
-    leak0 = alpha * xi3                    # leakage flow at u = 0
-    if q > -leak0:                         # u > 0: kq u (1 + gamma u) - leak0 = q (1 + gamma u)
-        rad = pd - xi3
-        c = -(leak0 + q)
-        sgn = 1.0
-    elif q < -leak0:                       # u < 0, v = -u > 0: kq v (1 + gamma v) + leak0 = -q (1 + gamma v)
-        rad = pd + xi3
-        c = leak0 + q
-        sgn = -1.0
-    else:
-        return 0.0
-    if rad < 1e-4 * pd:
-        rad = 1e-4 * pd
-    kq = k * math.sqrt(rad)
-    a = kq * gamma
-    b = kq - q * gamma if sgn > 0.0 else kq + q * gamma
-    disc = b * b - 4.0 * a * c             # c < 0, a >= 0: one positive root
-    root = math.sqrt(disc) if disc > 0.0 else 0.0
-    if b >= 0.0:
-        v = -2.0 * c / (b + root) if b + root > 0.0 else 0.0
-    else:
-        v = (root - b) / (2.0 * a)
-    return sgn * v
-
-
-@numba.njit(cache=True)
-def _observe(cstate: np.ndarray, xi1: float, xi2: float, dh: float, wo: float, dmax: float,
-             dt: float) -> None:
-    """One period of the disturbance observer (D4) with |d_hat| <= d_max; starts at the measurement.
-
-    Re-synchronises (no d_hat update) when the innovation exceeds 4 d_max/l1 + 1 mm, which is more than a
-    bounded d can cause; this happens with a stale state, e.g. on re-entry after a controller swap."""
-    if cstate[XH] == 0.0 and cstate[V_PREV] == 0.0:     # fresh state: start at the measurement
-        cstate[XH] = xi1
-        cstate[V_PREV] = xi2
-        cstate[DH_DOT] = 0.0
-        return
-    l1 = 2.0 * wo
-    l2 = wo * wo
-    xh = cstate[XH] + dt * (0.5 * (cstate[V_PREV] + xi2) + dh)
-    eo = xi1 - xh
-    cstate[V_PREV] = xi2
-    if l1 <= 0.0 or abs(eo) > 4.0 * dmax / l1 + 1e-3:
-        cstate[XH] = xi1
-        cstate[DH_DOT] = 0.0
-        return
-    cstate[XH] = xh + dt * l1 * eo
-    dh_dot = l2 * eo
-    dh_new = dh + dt * dh_dot
-    if dh_new > dmax:
-        dh_new = dmax
-        dh_dot = 0.0
-    elif dh_new < -dmax:
-        dh_new = -dmax
-        dh_dot = 0.0
-    cstate[DH] = dh_new
-    cstate[DH_DOT] = dh_dot
-
-
-@numba.njit(cache=True)
 def _adapt(cstate: np.ndarray, slot: int, th: float, psi: float, z2: float, gth: float, sig: float,
            thmax: float, dt: float) -> None:
     """Euler step of theta_hat_dot = -gamma_theta (psi z2 + sigma theta_hat) (D8), projected on the box."""
-    th += -dt * gth * (psi * z2 + sig * th)
-    if th > thmax:
-        th = thmax
-    elif th < -thmax:
-        th = -thmax
-    cstate[slot] = th
+    cstate[slot] = project(th - dt * gth * (psi * z2 + sig * th), thmax)
 
 
 @numba.njit(cache=True)
@@ -248,14 +179,16 @@ def backstepping_dt_step(meas: np.ndarray, ref: np.ndarray, gains: np.ndarray, c
     # disturbance observer (D4): xi1_hat_dot = xi2 + d_hat + l1 e_o, d_hat_dot = l2 e_o, e_o = xi1 - xi1_hat;
     # predictor-corrector at the sample (trapezoidal prediction over the last period, then correction)
     if dt > 0.0:
-        _observe(cstate, xi1, xi2, dh, wo, dmax, dt)
+        disturbance_observer(cstate, DH, XH, xi1, xi2, wo, dmax, dt, 0.0)
     # adaptation (D8): explicit Euler over one control period, projection onto the box
     if adapt != 0.0 and dt > 0.0 and gth != 0.0:
-        _adapt(cstate, TH, t0, ps0, z2, gth, sig, thmax, dt)
-        _adapt(cstate, TH + 1, t1, ps1, z2, gth, sig, thmax, dt)
-        _adapt(cstate, TH + 2, t2, ps2, z2, gth, sig, thmax, dt)
-        _adapt(cstate, TH + 3, t3, ps3, z2, gth, sig, thmax, dt)
-        _adapt(cstate, TH + 4, t4, ps4, z2, gth, sig, thmax, dt)
+        # normalised gradient: the rate is bounded when the regressor is large (fast transients, D8)
+        zn = z2 / (1.0 + ps0 * ps0 + ps1 * ps1 + ps2 * ps2 + ps3 * ps3 + ps4 * ps4)
+        _adapt(cstate, TH, t0, ps0, zn, gth, sig, thmax, dt)
+        _adapt(cstate, TH + 1, t1, ps1, zn, gth, sig, thmax, dt)
+        _adapt(cstate, TH + 2, t2, ps2, zn, gth, sig, thmax, dt)
+        _adapt(cstate, TH + 3, t3, ps3, zn, gth, sig, thmax, dt)
+        _adapt(cstate, TH + 4, t4, ps4, zn, gth, sig, thmax, dt)
     cstate[C_E1] = z1
     cstate[C_E2] = xi2 - r1
     cstate[C_E3] = a_hat - r2

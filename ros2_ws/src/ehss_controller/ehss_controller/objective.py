@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['objective', 'sample_indices', 'metrics', 'score', 'score_traces', 'METRIC_NAMES',
+__all__ = ['objective', 'sample_indices', 'metrics', 'score_traces', 'METRIC_NAMES',
            'SAMPLE_PERIOD', 'STEADY_FRACTION']
 
 SAMPLE_PERIOD = 0.01
@@ -69,16 +69,31 @@ def sample_indices(t: np.ndarray, sample_period: float = SAMPLE_PERIOD) -> np.nd
     return np.arange(stride, t.size, stride)
 
 
+def _objective_parts(t: np.ndarray, e: np.ndarray, v: np.ndarray, gamma1: float, gamma2: float,
+                     sample_period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two sums of eq. (5.1) over the 0.01 s samples, G1 sum e1^2 and G2 sum u^2, of 2-D (N, n) rows.
+
+    The one place the equation is written: :func:`objective` and :func:`metrics` both call it."""
+    idx = sample_indices(t, sample_period)
+    es, us = e[:, idx], v[:, idx]
+    return gamma1 * _rsum(es * es), gamma2 * _rsum(us * us)
+
+
+def _total(err: np.ndarray, eff: np.ndarray) -> np.ndarray:
+    """Objective = error part + effort part; +inf for a non-finite episode (a diverged simulation)."""
+    obj = err + eff
+    return np.where(np.isfinite(obj), obj, np.inf)
+
+
 def objective(t: np.ndarray, e1: np.ndarray, u: np.ndarray, gamma1: float = 1.0, gamma2: float = 1.0,
               sample_period: float = SAMPLE_PERIOD) -> np.ndarray:
     """Eq. (5.1): sum over the 0.01 s samples of G1 e1^2 + G2 u^2; +inf for a non-finite episode."""
-    idx = sample_indices(t, sample_period)
     e1 = np.asarray(e1, dtype=float)
     lead = e1.shape[:-1]
-    e = e1.reshape(-1, e1.shape[-1])[:, idx]  # always 2-D: a row sums the same alone or in a batch
-    v = np.asarray(u, dtype=float).reshape(-1, e1.shape[-1])[:, idx]
-    obj = gamma1 * _rsum(e * e) + gamma2 * _rsum(v * v)
-    return np.where(np.isfinite(obj), obj, np.inf).reshape(lead)
+    n = e1.shape[-1]  # always 2-D below: a row sums the same alone or in a batch
+    err, eff = _objective_parts(t, e1.reshape(-1, n), np.asarray(u, dtype=float).reshape(-1, n),
+                                gamma1, gamma2, sample_period)
+    return _total(err, eff).reshape(lead)
 
 
 def metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, *, r: np.ndarray | None = None,
@@ -106,12 +121,8 @@ def metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, *, r: np.ndarray | Non
     ess, uss = e[..., ss0:], v[..., ss0:]
     ae = np.abs(e)
     out: dict[str, np.ndarray] = {}
-    idx = sample_indices(t, sample_period)
-    es, us = e[..., idx], v[..., idx]
-    out['objective_error'] = gamma1 * _rsum(es * es)
-    out['objective_effort'] = gamma2 * _rsum(us * us)
-    obj = out['objective_error'] + out['objective_effort']
-    out['objective'] = np.where(np.isfinite(obj), obj, np.inf)
+    out['objective_error'], out['objective_effort'] = _objective_parts(t, e, v, gamma1, gamma2, sample_period)
+    out['objective'] = _total(out['objective_error'], out['objective_effort'])
     out['rms_error'] = np.sqrt(_rmean(e * e))
     out['max_error'] = ae.max(axis=-1)
     out['steady_state_error'] = _rmean(np.abs(ess))
@@ -151,11 +162,6 @@ def metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, *, r: np.ndarray | Non
             out[k] = np.where(finite, out[k], np.nan)
         out[k] = out[k].reshape(lead)
     return out
-
-
-def score(t, e1, u, **kw) -> dict[str, np.ndarray]:
-    """Alias of :func:`metrics` (objective + metrics)."""
-    return metrics(t, e1, u, **kw)
 
 
 def score_traces(traces, gamma1: float = 1.0, gamma2: float = 1.0, **kw) -> dict[str, np.ndarray]:

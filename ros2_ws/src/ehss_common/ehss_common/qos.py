@@ -1,0 +1,53 @@
+"""The lab's QoS profiles, in one place.
+
+Every per-tick topic of the lab (``plant_state``, ``valve_command``, ``joint_states``, ``reference``,
+``controller_state``, ``/clock``) uses ``lab_qos``: reliable (or best effort), keep-last ``depth``,
+volatile. A deep queue matters: a reliable keep-last writer drops samples a subscriber has not
+acknowledged once ``depth`` are queued, so a recorder or HIL evaluator starved for a few milliseconds
+would lose lockstep states with depth 10 (measured: 11 of 501 lost). ``QOS_SPECS`` are the two start-up
+parameters every lab node declares to set it. ``latched_qos`` is for state that a late joiner must
+still get (the nodes' ``ready`` reports): reliable, transient local, keep-last 1 per writer.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .params import Spec
+
+DEFAULT_DEPTH = 1000
+RELIABILITIES = ('reliable', 'best_effort')
+
+QOS_SPECS: tuple[Spec, ...] = (
+    Spec('qos_reliability', 'reliable', 'QoS reliability of the per-tick lab topics', choices=RELIABILITIES,
+         read_only=True),
+    Spec('qos_depth', DEFAULT_DEPTH, 'QoS history depth of the per-tick lab topics (1000 = 1 s at 1 kHz: a '
+         'reliable writer keeps every sample a starved subscriber has not acknowledged yet)', lo=1, hi=10000,
+         read_only=True),
+)
+
+
+def lab_qos(reliability: str = 'reliable', depth: int = DEFAULT_DEPTH) -> QoSProfile:
+    """QoS of the per-tick lab topics: keep-last ``depth``, volatile, reliable or best effort."""
+    if reliability not in RELIABILITIES:
+        raise ValueError(f'qos reliability must be one of {RELIABILITIES}, got {reliability!r}')
+    rel = ReliabilityPolicy.RELIABLE if reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=rel,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def lab_qos_from(values: dict) -> QoSProfile:
+    """``lab_qos`` from a node's declared ``qos_reliability`` / ``qos_depth`` values."""
+    return lab_qos(str(values['qos_reliability']), int(values['qos_depth']))
+
+
+#: reader depth for a latched topic several nodes write (``<ns>/ready``): keep-last applies across writers
+#: (one instance), so a depth-1 reader keeps only the newest writer's sample of those arriving between two
+#: takes -- the composed rig publishes the plant's and the controller's report back to back
+LATCHED_READER_DEPTH = 10
+
+
+def latched_qos(depth: int = 1) -> QoSProfile:
+    """Reliable, transient local, keep-last ``depth``: a subscriber that joins later still gets each writer's
+    last sample.  Writers keep 1; readers of a topic with several writers use ``LATCHED_READER_DEPTH``."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

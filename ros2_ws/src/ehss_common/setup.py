@@ -1,0 +1,21 @@
+from setuptools import find_packages, setup
+
+package_name = 'ehss_common'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    extras_require={'test': ['pytest']},  # colcon test runs test/ with pytest
+    zip_safe=True,
+    maintainer='ehss-hil developers',
+    maintainer_email='dev@ehss-hil.invalid',
+    description='Node helpers shared by every ehss-hil node (parameters, QoS, main, wait set, CDR).',
+    license='Apache-2.0',
+    entry_points={'console_scripts': []},
+)

@@ -1,0 +1,1 @@
+"""Live view of an ehss-hil rig (Foxglove bridge, dashboard)."""
