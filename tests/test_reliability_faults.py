@@ -216,3 +216,32 @@ def test_hil_episode_timeout_is_reported_and_the_tuner_carries_on(hil_rig, ros_c
                       timeout=120)
     assert ok.result.result == 1, ok.result.error_message
     assert ok.steps == 200 and math.isfinite(ok.objective)
+
+
+def test_the_orchestrator_makes_its_clients_before_the_run_and_keeps_them():
+    """The demo's reset / unpause calls go through clients made when the orchestrator starts, not just
+    before the call (a response to a client the server has not matched within 100 ms is dropped by Fast
+    DDS: docs/reliability.md T4.8); calls reuse them; a refusal comes back with the plant's reason."""
+    from ehss_lab.orchestration import Orchestrator
+
+    plant = start_executable('ehss_plant', 'plant', ['--ros-args', '-p', 'mode:=lockstep'], lifetime=120.0)
+    ctrl = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'controller:=pid'],
+                            lifetime=120.0)
+    orch = Orchestrator('test_orchestrator_clients')
+    try:
+        wanted = {f'{NS}/ehss_controller/reset', f'{NS}/ehss_plant/reset', f'{NS}/ehss_plant/set_parameters'}
+        assert wanted <= {c.srv_name for c in orch.node.clients}
+        assert orch.spin_until(orch.all_ready, 90.0, [plant, ctrl]), sorted(orch.ready)
+        made = list(orch.node.clients)
+        orch.reset()
+        orch.set_plant('paused', False)
+        assert orch.spin_until(lambda: orch.step >= 1, 10.0, [plant, ctrl])
+        orch.set_plant('paused', True)
+        orch.reset()
+        with pytest.raises(RuntimeError, match='plant refused no_such_parameter = True'):
+            orch.set_plant('no_such_parameter', True)
+        assert list(orch.node.clients) == made, 'a call made a client of its own'
+    finally:
+        orch.close()
+        ctrl.stop()
+        plant.stop()

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from ehss_lab.runtime import ManagedProcess, executable
 
@@ -124,6 +125,17 @@ class Orchestrator:
         self.ready: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticStatus, f'{namespace}/ready', self._on_ready,
                                       latched_qos(LATCHED_READER_DEPTH))
+        # the service clients of the run, created now: Fast DDS drops a response to a client whose
+        # response reader the server has not matched within 100 ms, so a client made just before its
+        # call can lose the answer to a request that was carried out (docs/reliability.md T4.8)
+        self._clients: dict[str, Any] = {}
+        from rcl_interfaces.srv import SetParameters
+        from std_srvs.srv import Trigger
+
+        from ehss_msgs.srv import ResetPlant
+        for srv_type, name in ((Trigger, 'ehss_controller/reset'), (ResetPlant, 'ehss_plant/reset'),
+                               (SetParameters, 'ehss_plant/set_parameters')):
+            self.client(srv_type, f'{namespace}/{name}')
 
     def _on_ready(self, st) -> None:
         self.ready[st.name] = {kv.key: kv.value for kv in st.values}
@@ -177,21 +189,29 @@ class Orchestrator:
               and c(f'{ns}/controller_state') >= 1 and c(f'{ns}/joint_states') >= 1)
         return ok and (not lockstep or c('/clock') >= 1)
 
+    def client(self, srv_type, name: str):
+        """This node's client of service ``name`` (made on first use and kept for the node's life)."""
+        if name not in self._clients:
+            self._clients[name] = self.node.create_client(srv_type, name)
+        return self._clients[name]
+
     def call(self, srv_type, name: str, request, timeout: float = 10.0):
         """Call a service and spin until it answers; RuntimeError when it is missing or silent."""
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise RuntimeError(f'service {name} is not available')
-            fut = client.call_async(request)
-            deadline = time.monotonic() + timeout
-            while not fut.done() and time.monotonic() < deadline:
+        from ehss_common import services
+
+        client = self.client(srv_type, name)
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError(f'service {name} is not available')
+
+        def wait(fut, seconds: float) -> bool:
+            end = time.monotonic() + seconds
+            while not fut.done() and time.monotonic() < end:
                 self.executor.spin_once(timeout_sec=0.05)
-            if not fut.done():
-                raise RuntimeError(f'service {name} did not answer within {timeout} s')
-            return fut.result()
-        finally:
-            self.node.destroy_client(client)
+            return fut.done()
+        res = services.call(client, request, wait, timeout)
+        if res is None:
+            raise RuntimeError(f'service {name} did not answer within {timeout} s')
+        return res
 
     def reset(self) -> None:
         """Reset the controller, then the plant."""

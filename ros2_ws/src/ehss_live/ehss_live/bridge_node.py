@@ -127,6 +127,7 @@ class LiveBridge(Node):
         self._next_discovery = 0
         self._next_param_poll = 0
         self._param_future = None
+        self._make_clients()
         self._start_servers()
 
     # ---- configuration ---------------------------------------------------------------------------
@@ -221,6 +222,19 @@ class LiveBridge(Node):
                 else:
                     done.set_result(f.result())
             fut.add_done_callback(finish)
+
+    def _make_clients(self) -> None:
+        """The plant's and controller's clients, made at start-up in the ROS thread: a client made at a
+        click and used at once can lose the answer (Fast DDS drops a response to a client the server has
+        not matched within 100 ms; docs/reliability.md T4.8)."""
+        from std_srvs.srv import Trigger
+
+        from ehss_msgs.srv import ResetPlant
+
+        self._param_client(self.plant_fqn)
+        self._param_client(self.controller_fqn)
+        self._service_client(ResetPlant, f'{self.plant_fqn}/reset')
+        self._service_client(Trigger, f'{self.controller_fqn}/reset')
 
     def _param_client(self, node: str) -> Any:
         from rclpy.parameter_client import AsyncParameterClient
