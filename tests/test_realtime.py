@@ -147,3 +147,44 @@ def test_composed_rig_executable_realtime_every_answer_on_time(ros_context, tmp_
     assert ps['on_time_commands'] == ps['ticks'] and ps['late_commands'] == ps['missing_commands'] == 0
     assert ps['on_time_fraction'] == 1.0 and cs['law'] == 'pid' and cs['answered'] >= ps['ticks']
     assert ps['jit_compiled_after_ready'] == {} and cs['jit_compiled_after_ready'] == {}
+
+
+def test_in_process_rig_takes_the_spec_plant_scores_refusals_inf_and_checks_the_bag_path(ros_context):
+    """ehss_tuner.inprocess: the nodes get the spec's plant; a gain the controller refuses scores +inf with
+    the node's reason (the batch goes on); an unwritable bag path is the request's error."""
+    import math
+
+    import numpy as np
+
+    from ehss_controller.experiments import paper_step_plant
+    from ehss_tuner.evaluators import EpisodeError, EpisodeSpec
+    from ehss_tuner.hil import HilEvaluator
+    context, _ = ros_context
+    plant = paper_step_plant(dist_amplitude=0.05, seed=7)
+    ev = HilEvaluator(['lambda'], EpisodeSpec(law='smc', duration=0.2, plant=plant), rigs=['/inproc_test'],
+                      context=context, in_process=True)
+    try:
+        ev.open()
+        pp = ev.rigs[0].plant_parameters()
+        assert pp['dist_amplitude'] == 0.05 and pp['seed'] == 7 and pp['mode'] == 'lockstep'
+        obj = ev(np.array([[-1.0], [50.0]]))
+        assert math.isinf(obj[0]) and math.isfinite(obj[1])
+        assert len(ev.errors) == 1 and 'smc.lambda out of range' in ev.errors[0], ev.errors
+        with pytest.raises(EpisodeError, match='cannot record'):
+            ev.run_episode([50.0], record_path='/proc/no_bag_here')
+        assert ev.run_episode([50.0])['objective'] == obj[1]   # the refused request changed nothing
+    finally:
+        assert ev.close() == ''
+
+
+def test_plant_values_from_params_inverts_params_from_values():
+    from ehss_controller.experiments import paper_step_plant
+    from ehss_plant.model import PlantParams
+    from ehss_plant.param_specs import ALL_SPECS, params_from_values, validate_plant, values_from_params
+    for p in (PlantParams(), paper_step_plant(), PlantParams(theta=(0.1, 0.2, 0.3), max_substeps=64,
+                                                             disturbance='sine', seed=3)):
+        v = values_from_params(p)
+        assert params_from_values(v) == p and validate_plant(v) == ''
+        for name, value in v.items():   # typed as the node declares them (no int where a double is declared)
+            default = ALL_SPECS[name].default
+            assert type(value) is (list if name == 'theta' else type(default)), (name, value)

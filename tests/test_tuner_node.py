@@ -6,6 +6,7 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rosutil import call_service, spin_until, start_executable
@@ -104,6 +105,70 @@ def test_run_episode_model_equals_hil_and_records_a_bag(rig, ros_context, tmp_pa
     assert score(load_traces(bag))['objective'] == pytest.approx(h.objective, rel=1e-12)
     rs = resimulate(bag)
     assert rs.params_source == 'bag metadata' and rs.steps == 500 and rs.exact, rs
+
+
+def _set_tuner(executor, node, **values):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    cli = node.create_client(SetParameters, f'{NS}/ehss_tuner/set_parameters')
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    return [r.successful for r in call_service(executor, cli, req, timeout=20).results]
+
+
+def test_in_process_rig_gives_the_dds_rig_episode_and_tune_bit_for_bit(rig, ros_context, tmp_path):
+    """hil_rig: in_process composes a plant and a controller node inside the tuner (its model plant: here
+    the plant node's, d = 0.1 m/s): the same episode as the DDS rig (and the model), a bag that rosbags reads
+    with every step, the same tune history as on the DDS rig; the DDS rig is left as it was."""
+    from rclpy.node import Node
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from ehss_msgs.action import Tune
+    context, executor = ros_context
+    node = Node('test_tuner_in_process', context=context)
+    executor.add_node(node)
+    run, action, getp = _clients(node)
+    before = _controller_params(executor, getp, ['controller', 'smc.lambda'])
+    kw = dict(controller='smc', gain_names=['lambda'], gain_values=[40.0], duration=0.4, seed=2)
+    dds = _episode(executor, run, evaluator='hil', **kw)
+    model = _episode(executor, run, evaluator='model', **kw)
+    goal = dict(controller='smc', gain_names=['lambda'], lower=[20.0], upper=[80.0], log_scale=[False],
+                duration=0.3, colony_size=4, max_cycles=2, seed=5)
+    st_d, res_d, _ = _tune(executor, action, Tune.Goal(evaluator='hil', output_dir=str(tmp_path / 'd'),
+                                                       **goal))
+    assert st_d == 4 and res_d.result.result == 1, res_d.result.error_message
+    assert _set_tuner(executor, node, hil_rig='in_process') == [True]
+    assert _set_tuner(executor, node, hil_rig='shared_memory') == [False]
+    try:
+        bag = tmp_path / 'in_process_episode'
+        inp = _episode(executor, run, evaluator='hil', record_path=str(bag), **kw)
+        assert inp.result.result == 1, inp.result.error_message
+        assert inp.steps == dds.steps == 400
+        assert inp.objective == dds.objective, (inp.objective, dds.objective)  # same nodes, no transport
+        assert np.array_equal(inp.metric_values, dds.metric_values, equal_nan=True)
+        assert inp.objective == pytest.approx(model.objective, rel=1e-12)
+        with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            steps = sorted(reader.deserialize(raw, c.msgtype).step for c, _, raw in reader.messages()
+                           if c.topic.endswith('/plant_state'))
+        ns = f'{NS}/ehss_tuner_in_process'
+        assert counts == {f'{ns}/{t}': 401 for t in ('plant_state', 'valve_command', 'reference',
+                                                     'controller_state')}
+        assert steps == list(range(401))
+        st_i, res_i, fb = _tune(executor, action, Tune.Goal(evaluator='hil', output_dir=str(tmp_path / 'i'),
+                                                            **goal))
+        assert st_i == 4 and res_i.result.result == 1, res_i.result.error_message
+        assert any('(in process)' in name for f in fb for name in f.rig_names), [f.rig_names for f in fb][:1]
+    finally:
+        assert _set_tuner(executor, node, hil_rig='dds') == [True]
+    assert res_i.best_objective == res_d.best_objective and list(res_i.best_gains) == list(res_d.best_gains)
+    import json
+    hist = [json.loads(Path(r.history_file).read_text())['history'] for r in (res_i, res_d)]
+    assert [h['best_f'] for h in hist[0]] == [h['best_f'] for h in hist[1]]
+    assert res_i.evaluations == res_d.evaluations
+    # the DDS rig was not touched by the in-process runs
+    assert _controller_params(executor, getp, ['controller', 'smc.lambda']) == before
 
 
 def test_bad_requests_are_refused_and_change_nothing(rig, ros_context, tmp_path):

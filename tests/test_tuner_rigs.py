@@ -276,3 +276,32 @@ def test_tools_ehss_tune_starts_rigs_and_a_tuner_and_stops_them(tmp_path, capsys
     from ehss_lab import runtime
     if runtime.executable_path('ehss_controller', 'rig').exists():  # composed rigs: one process each
         assert [p.name for p in started] == ['rig/rig1', 'rig/rig2']
+
+
+def test_tools_ehss_tune_in_process_starts_a_tuner_and_equals_the_model_run(tmp_path, capsys):
+    """`tools/ehss tune --evaluator hil --in-process`: a tuner started with hil_rig:=in_process runs the
+    tune on nodes composed inside it (no rig processes) and gets the in-process model run's result;
+    --in-process with --rigs or without hil is refused with the reason."""
+    import json
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
+    from ehss_cli.main import main
+    common = ['--controller', 'smc', '--gain', 'lambda=20:80', '--colony', '4', '--cycles', '2',
+              '--duration', '0.3', '--seed', '4']
+    rc = main(['tune', '--evaluator', 'hil', '--in-process', '--namespace', '/inproctuner',
+               '--timeout', '180', '--out', str(tmp_path / 'inproc'), *common])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.out + cap.err
+    assert 'starting a tuner node in /inproctuner' in cap.out
+    assert main(['tune', '--out', str(tmp_path / 'model'), '--quiet', *common]) == 0
+    capsys.readouterr()
+    a, b = (json.loads((tmp_path / d / 'history.json').read_text()) for d in ('inproc', 'model'))
+    assert a['f'] == b['f'] and a['x'] == b['x'] and a['evaluations'] == b['evaluations']
+    for bad in (['--rigs', '2'], ['--evaluator', 'model']):
+        argv = ['tune', '--in-process', *bad, '--out', str(tmp_path / 'bad')]
+        if '--evaluator' not in bad:
+            argv.insert(1, '--evaluator')
+            argv.insert(2, 'hil')
+        assert main(argv) == 2
+        assert '--in-process is for --evaluator hil, without --rigs' in capsys.readouterr().err

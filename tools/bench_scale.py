@@ -16,7 +16,8 @@ count it reports):
   in every repeat: (a) one rig of plant + controller processes over DDS against the ping-pong (target
   ratio >= 0.9); (b) one composed rig (``ehss_controller rig``: plant and controller in one process,
   target >= 20,000 lockstep steps/s); (c) two composed rigs against one. Also the rig processes' CPU per
-  step (/proc; survives load better than wall time).
+  step (/proc; survives load better than wall time); (d) the plant and controller nodes composed inside
+  the evaluator's own process (``hil_rig: in_process``), target >= 20,000 lockstep steps/s.
 - ``--skip dask`` keeps the previous result's Dask figures (marked with their run's date).
 
     tools/bench_scale.py            # ~3 min on the 2-vCPU VM
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -124,11 +126,12 @@ def _cpu_s(pids: list[int]) -> float:
     return total
 
 
-def _hil_batch(context, spaces: list[str], X: np.ndarray, duration: float, pids: list[int]) -> dict:
+def _hil_batch(context, spaces: list[str], X: np.ndarray, duration: float, pids: list[int],
+               in_process: bool = False) -> dict:
     from ehss_tuner.evaluators import EpisodeSpec
     from ehss_tuner.hil import HilEvaluator
     ev = HilEvaluator(NAMES, EpisodeSpec(duration=duration, seed=0), rigs=spaces, context=context,
-                      timeout=20.0)
+                      timeout=20.0, in_process=in_process)
     try:
         ev.open(wait=60.0)
         ev(X[:len(spaces)])  # each rig's first episode loads the controller's JIT cache: not timed
@@ -136,7 +139,8 @@ def _hil_batch(context, spaces: list[str], X: np.ndarray, duration: float, pids:
         obj = ev(X)
         wall, cpu = time.perf_counter() - t, _cpu_s(pids) - c
         rows = ev.rows
-        alone = ev.rigs[0].step_rate(int(round(duration * 1000)))  # the same rig, the collector idle
+        # the same rig, the collector idle (an in-process rig has no collector)
+        alone = math.nan if in_process else ev.rigs[0].step_rate(int(round(duration * 1000)))
     finally:
         ev.close()
     steps = sum(int(r['steps']) for r in rows)
@@ -164,7 +168,8 @@ def _start(logs: Path) -> tuple[dict, list]:
         runtime.stop_all(p1)
         raise
     kinds = {'separate': (sep, [p.pid for p in p1]), 'composed': (cmp_, [p.pid for p in p2[:1]]),
-             'composed2': (cmp_, [p.pid for p in p2])}
+             'composed2': (cmp_, [p.pid for p in p2]),
+             'in_process': (['/bench_inproc'], [os.getpid()])}  # nodes composed inside this process
     return kinds, p1 + p2
 
 
@@ -186,6 +191,14 @@ def _rig_figures(runs: dict, ping: list[float], reps: int, episodes: int, durati
         figure('(b) rig CPU per lockstep step, composed', None, 'us/step', 'plant + controller processes',
                None, repeats=reps, samples=[r['rig_cpu_us_per_step'] for r in runs['composed']],
                baseline_samples=[r['rig_cpu_us_per_step'] for r in runs['separate']]),
+        figure("(d) HIL lockstep steps/s, plant + controller nodes composed in the tuner's process "
+               '(hil_rig in_process)', None, 'steps/s', 'one composed rig process, same episodes, same run',
+               None, repeats=reps, target='value >= 20000', better='higher', samples=col['in_process'],
+               baseline_samples=col['composed']),
+        figure("(d) tuner's process CPU per lockstep step, in-process rig", None, 'us/step',
+               'one composed rig process', None, repeats=reps,
+               samples=[r['rig_cpu_us_per_step'] for r in runs['in_process']],
+               baseline_samples=[r['rig_cpu_us_per_step'] for r in runs['composed']]),
         figure(f'(c) HIL episodes/s on 2 composed rigs ({episodes} episodes of {duration:g} s, '
                f'{os.cpu_count()} cores)', None, 'episodes/s', 'the same batch on 1 composed rig', None,
                repeats=reps, better='higher', samples=[r['episodes_per_s'] for r in runs['composed2']],
@@ -212,8 +225,8 @@ def bench_rigs(reps: int, episodes: int, duration: float) -> tuple[list[dict], d
     runs = {k: [] for k in kinds}
     ping = []
     try:
-        missing = wait_rigs(context, sorted({ns for spaces, _ in kinds.values() for ns in spaces}),
-                            timeout=120.0)
+        missing = wait_rigs(context, sorted({ns for k, (spaces, _) in kinds.items() if k != 'in_process'
+                                             for ns in spaces}), timeout=120.0)
         if missing:
             raise RuntimeError(f'rigs {missing} did not come up (logs in {logs})')
         for r in range(reps):
@@ -222,7 +235,7 @@ def bench_rigs(reps: int, episodes: int, duration: float) -> tuple[list[dict], d
             ping.append(_ping(2.0))  # the rigs are paused meanwhile
             for kind, (spaces, pids) in kinds.items():
                 runs[kind].append(_hil_batch(context, spaces[:1] if kind == 'composed' else spaces, X,
-                                             duration, pids))
+                                             duration, pids, in_process=kind == 'in_process'))
             print(f'  ping-pong {ping[-1]:.0f}/s; ' + '; '.join(
                 f'{k} {v[-1]["lockstep_steps_per_s"]:.0f} steps/s ({v[-1]["episodes_per_s"]:.2f} episodes/s, '
                 f'{v[-1]["rig_cpu_us_per_step"]:.0f} us CPU/step)' for k, v in runs.items()), flush=True)
@@ -235,7 +248,9 @@ def bench_rigs(reps: int, episodes: int, duration: float) -> tuple[list[dict], d
     return _rig_figures(runs, ping, reps, episodes, duration), {
         'kinds': {'separate': 'plant + controller processes (/bench_sep1)',
                   'composed': 'one ehss_controller rig process (/bench_cmp1)',
-                  'composed2': 'two ehss_controller rig processes (/bench_cmp1, /bench_cmp2)'},
+                  'composed2': 'two ehss_controller rig processes (/bench_cmp1, /bench_cmp2)',
+                  'in_process': "plant + controller nodes composed in the evaluator's process "
+                                '(ehss_tuner.inprocess; no DDS in the loop)'},
         'episodes': episodes, 'duration_s': duration, 'runs': runs, 'ping_pong_hz': ping,
         'equal_to_separate_bit_for_bit': same}
 

@@ -10,6 +10,7 @@ feedback; ``--evaluator hil`` (implies ``--ros``) runs every candidate as a lock
 
     tools/ehss tune --evaluator hil --rigs 2 --cycles 2 --colony 4 --duration 1   # starts 2 rigs (+ a tuner)
     tools/ehss tune --evaluator hil --rigs /rigA,/rigB ...                         # attaches to running rigs
+    tools/ehss tune --evaluator hil --in-process ...   # plant + controller nodes inside the tuner, no DDS
 
 ``--rigs N`` starts N rigs in namespaces /rig1 .. /rigN (lockstep plant with the paper's d = 0.1 m/s and a
 controller; one ``ehss_controller rig`` process each when that composed entry point is installed) and a
@@ -89,6 +90,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--namespace', default='/ehss', help='namespace of the tuner node (with --ros)')
     parser.add_argument('--rigs', type=_rigs, default=None, metavar='N|NS,NS',
                         help='hil: start N rigs (/rig1 .. /rigN) or use the rigs in these namespaces')
+    parser.add_argument('--in-process', action='store_true',
+                        help="hil: a plant and a controller node composed inside the tuner's process (no DDS "
+                             "in the loop; the tuner's hil_rig:=in_process) instead of rigs")
     parser.add_argument('--rig-param', action='append', default=[], metavar='NAME:=VALUE',
                         help='extra parameter for the rigs --rigs N starts (ROS syntax), repeatable')
     parser.add_argument('--timeout', type=float, default=None, metavar='SECONDS',
@@ -110,6 +114,10 @@ def run(args: argparse.Namespace) -> int:
         gains = list(zip(TABLE2.names, TABLE2.lower, TABLE2.upper, TABLE2.log_scale, strict=True))
     names = [g[0] for g in gains]
     lo, hi, logs = [g[1] for g in gains], [g[2] for g in gains], [g[3] for g in gains]
+    if args.in_process and (args.evaluator != 'hil' or args.rigs is not None):
+        print('tools/ehss tune: --in-process is for --evaluator hil, without --rigs (the rig is composed '
+              "inside the tuner's process)", file=sys.stderr)
+        return 2
     if args.ros or args.evaluator == 'hil':
         if args.dask:
             print('tools/ehss tune: --dask is for the in-process run; a tuner node takes it as its '
@@ -256,16 +264,39 @@ class _Feedback:
 
 
 def _ensure_tuner(node, ac, args, started: list) -> bool:
-    """The tuner's action server answers (a tuner is started when this run started the rigs)."""
+    """The tuner's action server answers (a tuner is started when this run started the rigs, or for
+    ``--in-process``)."""
     if ac.wait_for_server(timeout_sec=3.0):
         return True
-    if not isinstance(args.rigs, int):
+    if not (isinstance(args.rigs, int) or args.in_process):
         return ac.wait_for_server(timeout_sec=7.0)
     from ehss_lab import runtime
     print(f'starting a tuner node in {args.namespace}', flush=True)
     argv = ['--ros-args', '-r', f'__ns:={args.namespace}', '-p', 'progress:=false']
+    if args.in_process:
+        argv += ['-p', 'hil_rig:=in_process']
     started.append(runtime.start_executable('ehss_tuner', 'tuner', argv, lifetime=None))
     return ac.wait_for_server(timeout_sec=60.0)
+
+
+def _tuner_hil_rig(node, args) -> str:
+    """The running tuner's ``hil_rig`` parameter ('' when it does not answer)."""
+    from rcl_interfaces.srv import GetParameters
+
+    from ehss_common import services
+    client = node.create_client(GetParameters, f'{args.namespace.rstrip("/")}/ehss_tuner/get_parameters')
+    try:
+        if not client.wait_for_service(timeout_sec=5.0):
+            return ''
+
+        def wait(fut, seconds: float) -> bool:
+            import rclpy
+            rclpy.spin_until_future_complete(node, fut, timeout_sec=seconds)
+            return fut.done()
+        res = services.call(client, GetParameters.Request(names=['hil_rig']), wait, 10.0)
+        return str(res.values[0].string_value) if res is not None and res.values else ''
+    finally:
+        node.destroy_client(client)
 
 
 def _goal(args, names, lo, hi, logs, rigs: list[str]):
@@ -390,6 +421,11 @@ def _run_ros(args, names, lo, hi, logs) -> int:
             print(f'tools/ehss tune: no tuner node at {args.namespace} (ros2 run ehss_tuner tuner)',
                   file=sys.stderr)
             return 3
+        if args.in_process and not started and _tuner_hil_rig(node, args) != 'in_process':
+            print(f'tools/ehss tune: the tuner at {args.namespace} runs HIL on rigs over DDS (hil_rig is not '
+                  'in_process): set its parameter hil_rig to in_process, or stop it and run this again',
+                  file=sys.stderr)
+            return 2
         return _report(_send(node, ac, _goal(args, names, lo, hi, logs, rigs), args))
     finally:
         node.destroy_node()

@@ -2,7 +2,8 @@
 
 ``PLANT_SPECS`` map one-to-one onto ``model.PlantParams`` fields (``theta`` is a 3-element double array);
 ``NODE_SPECS`` configure the node itself. ``TABLE`` is the node's whole table (with the cross-field rules
-of ``validate_plant``); ``params_from_values(values)`` builds a ``PlantParams``.
+of ``validate_plant``); ``params_from_values(values)`` builds a ``PlantParams``,
+``values_from_params(plant)`` gives its values back.
 """
 from __future__ import annotations
 
@@ -142,6 +143,25 @@ def params_from_values(values: dict) -> PlantParams:
             v = float(v)
         kw[name] = v
     return PlantParams(**kw)
+
+
+def values_from_params(plant: PlantParams) -> dict:
+    """The plant parameters' values of a ``PlantParams`` (the inverse of ``params_from_values``), typed as
+    the node declares them (``theta`` a list of floats, integers for integer parameters)."""
+    d = plant.to_dict()
+    out = {}
+    for name in PLANT_NAMES:
+        v, default = d[name], ALL_SPECS[name].default
+        if name == 'theta':
+            v = [float(a) for a in v]
+        elif isinstance(default, bool) or isinstance(default, str):
+            v = type(default)(v)
+        elif isinstance(default, int):
+            v = int(v)
+        elif isinstance(default, float):
+            v = float(v)
+        out[name] = v
+    return out
 
 
 def _cross(values) -> str:

@@ -14,6 +14,7 @@
     output_dir: 'tuner_runs'  # results folder when a goal gives none
     plant_namespace: ''  # namespace of the plant and controller nodes (empty: the tuner's own)
     rigs: ''  # HIL rigs, namespaces separated by commas or spaces, e.g. /rig1,/rig2 (empty: one rig in plant_namespace); a Tune goal may list its own
+    hil_rig: 'dds'  # HIL rigs: dds (clients of running rigs, plant and controller nodes over DDS; see rigs) or in_process (a plant and a controller node composed inside the tuner's process on the model plant of model_plant, no DDS in the loop: the same episode, several times faster) (one of: dds, in_process)
     episode_timeout: 10.0  # HIL: service and start-up timeout per episode, and the longest wait for the next lockstep step [s] (in [0.1, 3600])
     step_timeout: 0.02  # HIL: extra time allowed per lockstep step [s] (in [1e-05, 10])
     max_episode_steps: 600000  # longest episode a request may ask for, in plant ticks (600000 = 600 s at 1 kHz; work and memory grow with it) (in [1, 100000000])

@@ -42,7 +42,8 @@ from ehss_msgs.srv import ResetPlant
 
 from .evaluators import Cancelled, EpisodeError, EpisodeSpec, episode_gains
 
-__all__ = ['Rig', 'RigError', 'HilEvaluator', 'RigProgress', 'normalise_namespace', 'MAX_ATTEMPTS']
+__all__ = ['Rig', 'RigError', 'HilEvaluator', 'RigProgress', 'EpisodePlan', 'open_episode_bag',
+           'normalise_namespace', 'MAX_ATTEMPTS']
 
 #: an episode is tried on at most this many rigs (or times) before it scores +inf
 MAX_ATTEMPTS = 3
@@ -100,6 +101,64 @@ def header_step(data: bytes) -> int:
     n = int.from_bytes(data[12:16], 'little')  # frame_id length with its NUL
     off = 4 + ((12 + n + 7) & ~7)
     return int.from_bytes(data[off:off + 8], 'little')
+
+
+@dataclass
+class EpisodePlan:
+    """One HIL episode of a candidate: its steps, seed, reference and the controller's parameters."""
+
+    spec: EpisodeSpec
+    n: int
+    seed: int
+    dt: float
+    reference: object                   # ehss_controller.reference.ReferenceSpec
+    controller_params: dict             # controller, reference and every <law>.<gain>
+
+    @classmethod
+    def of(cls, spec: EpisodeSpec, names: Sequence[str], gains: Sequence[float], dt: float,
+           seed: int | None = None, max_steps: int | None = None) -> EpisodePlan:
+        """The plan at the plant's ``dt`` [s]; EpisodeError when it is over ``max_steps``."""
+        from ehss_controller.reference import DEFAULT_REFERENCE, ReferenceSpec
+        n = int(round(spec.duration / dt))
+        if max_steps is not None and n > max_steps:
+            raise EpisodeError(f'duration {spec.duration:g} s is {n} steps at the plant\'s dt {dt:g} s; the '
+                               f'limit is max_episode_steps = {max_steps}')
+        ref = ReferenceSpec.parse(spec.reference) if spec.reference else DEFAULT_REFERENCE
+        params = {'controller': spec.law, 'reference': str(ref), **episode_gains(spec, names, gains)}
+        return cls(spec, n, int(spec.seed if seed is None else seed), float(dt), ref, params)
+
+    def score(self, position: np.ndarray, u: np.ndarray) -> dict[str, float]:
+        """Metrics (eq. 5.1 objective and the rest) of the episode's measured positions and commands
+        (steps 0..n)."""
+        from ehss_controller import laws
+        from ehss_controller.reference import evaluate
+        t = np.arange(self.n + 1) * self.dt
+        r = evaluate(self.reference, t)[0]
+        m = metrics(t, position - r, u, r=r, current_limit=laws.DEFAULT_CURRENT_LIMIT,
+                    gamma1=self.spec.gamma1, gamma2=self.spec.gamma2)
+        return {k: float(v) for k, v in m.items()}
+
+
+#: the topics an episode bag holds, with their message types
+EPISODE_BAG_TYPES = {'plant_state': 'PlantState', 'valve_command': 'ValveCommand', 'reference': 'Reference',
+                     'controller_state': 'ControllerState'}
+
+
+def open_episode_bag(path: str, ns: str, plant_params: dict, seed: int):
+    """(writer, {key: topic}) of a bag for one episode: the four lab topics of namespace ``ns`` (log time
+    = plant time) and, in custom_data, the plant's parameters with the episode's effective seed (so
+    ``tools/ehss resim`` re-runs it). EpisodeError when the path cannot take a bag."""
+    from ehss_record.bag import BagError, BagWriter
+    from ehss_record.recorder_node import PLANT_PARAMS_KEY, plant_params_json
+    topics = {k: f'{ns}/{k}' for k in EPISODE_BAG_TYPES}
+    # the plant draws from its seed + the episode's seed offset
+    snap = {**plant_params, 'seed': int(plant_params['seed']) + int(seed)}
+    try:
+        w = BagWriter(path, {topics[k]: (f'ehss_msgs/msg/{t}', None) for k, t in EPISODE_BAG_TYPES.items()},
+                      custom_data={PLANT_PARAMS_KEY: plant_params_json(snap)})
+    except (BagError, OSError) as exc:
+        raise EpisodeError(f'cannot record to {path}: {exc}') from exc
+    return w, topics
 
 
 class _Collector:
@@ -399,37 +458,25 @@ class Rig:
     def run_episode(self, spec: EpisodeSpec, names: Sequence[str], gains: Sequence[float], *,
                     seed: int | None = None, record_path: str = '', max_steps: int | None = None) -> dict:
         """One episode of ``gains`` (values of ``names``): metrics (floats) + ``steps``, ``wall_time``."""
-        from ehss_controller import laws
-        from ehss_controller.reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate
         t_wall = time.perf_counter()
         pp = self.plant_parameters()
         if pp.get('mode') != 'lockstep':
             raise RigError(f"plant mode on {self.name} is {pp.get('mode')!r}; "
                            'HIL episodes need mode:=lockstep')
         dt = float(pp['dt'])
-        n = int(round(spec.duration / dt))
-        if max_steps is not None and n > max_steps:
-            raise EpisodeError(f'duration {spec.duration:g} s is {n} steps at the plant\'s dt {dt:g} s; the '
-                               f'limit is max_episode_steps = {max_steps}')
-        seed = int(spec.seed if seed is None else seed)
-        ref_spec = ReferenceSpec.parse(spec.reference) if spec.reference else DEFAULT_REFERENCE
-        cparams = {'controller': spec.law, 'reference': str(ref_spec), **episode_gains(spec, names, gains)}
+        ep = EpisodePlan.of(spec, names, gains, dt, seed, max_steps)
         try:
             if record_path:  # before the rig is touched: a bad path changes nothing
-                self._open_bag(record_path, pp, seed, dt)
-            self.progress.state, self.progress.step, self.progress.steps = 'running', 0, n
+                self._open_bag(record_path, pp, ep.seed, dt)
+            self.progress.state, self.progress.step, self.progress.steps = 'running', 0, ep.n
             self._set(self.cli_plant_set, {'paused': True}, 'pause plant')
-            self._set(self.cli_ctrl_set, cparams, 'set controller parameters')
-            col = self._episode(n, seed)   # its reset applies the swap and gains without offset
+            self._set(self.cli_ctrl_set, ep.controller_params, 'set controller parameters')
+            col = self._episode(ep.n, ep.seed)   # its reset applies the swap and gains without offset
         finally:
             self._close_bag()
             self.progress.state = 'idle'
-        t = np.arange(n + 1) * dt
-        ref = evaluate(ref_spec, t)
-        m = metrics(t, col.pos - ref[0], col.u, r=ref[0], current_limit=laws.DEFAULT_CURRENT_LIMIT,
-                    gamma1=spec.gamma1, gamma2=spec.gamma2)
-        out = {k: float(v) for k, v in m.items()}
-        out.update(steps=n, wall_time=time.perf_counter() - t_wall, record_path=record_path, rig=self.name,
+        out = ep.score(col.pos, col.u)
+        out.update(steps=ep.n, wall_time=time.perf_counter() - t_wall, record_path=record_path, rig=self.name,
                    lockstep_s=col.t_end - col.t_start,  # from the unpause to the last answer
                    collect_cpu_s=col.cpu)
         self.evaluations += 1
@@ -487,20 +534,8 @@ class Rig:
 
     # ----------------------------------------------------------------- recording
     def _open_bag(self, path: str, plant_params: dict, seed: int, dt: float) -> None:
-        """A bag of the episode: the four lab topics (log time = plant time) and, in custom_data, the
-        plant's parameters with the episode's effective seed (so ``tools/ehss resim`` re-runs it)."""
-        from ehss_record.bag import BagError, BagWriter
-        from ehss_record.recorder_node import PLANT_PARAMS_KEY, plant_params_json
-        types = {'plant_state': 'PlantState', 'valve_command': 'ValveCommand', 'reference': 'Reference',
-                 'controller_state': 'ControllerState'}
-        topics = {k: f'{self.ns}/{k}' for k in types}
-        # the plant draws from its seed + the episode's seed offset
-        snap = {**plant_params, 'seed': int(plant_params['seed']) + int(seed)}
-        try:
-            w = BagWriter(path, {topics[k]: (f'ehss_msgs/msg/{t}', None) for k, t in types.items()},
-                          custom_data={PLANT_PARAMS_KEY: plant_params_json(snap)})
-        except (BagError, OSError) as exc:
-            raise EpisodeError(f'cannot record to {path}: {exc}') from exc
+        """A bag of the episode (``open_episode_bag``), written from the collected messages."""
+        w, topics = open_episode_bag(path, self.ns, plant_params, seed)
         self._bag_ready, self._bag_error, self._recorded_last = (w, topics, dt), '', {}
         self._ensure_record_subscriptions()
 
@@ -551,15 +586,19 @@ class _Batch:
 class HilEvaluator:
     """Candidates as lockstep episodes on N rigs.  Call with X (m, D) -> objectives (m,).
 
-    ``rigs``: namespaces of the rigs (plant + controller each).  :meth:`open` checks that they answer,
-    that their plant parameters agree (so the result does not depend on the rig) and takes each rig's
-    snapshot; :meth:`close` restores and destroys.  ``errors`` lists the failed episodes of the last batch
-    (each scored +inf), ``lost`` the rig failures of the whole run (namespace, reason).
+    ``rigs``: namespaces of the rigs (plant + controller each); ``in_process``: instead of clients of
+    running rigs, a plant and a controller node composed in this process per namespace
+    (:class:`ehss_tuner.inprocess.InProcessRig`: the spec's plant, no DDS in the loop).
+    :meth:`open` checks that they answer, that their plant parameters agree (so the result does not
+    depend on the rig) and takes each rig's snapshot; :meth:`close` restores and destroys.  ``errors``
+    lists the failed episodes of the last batch (each scored +inf), ``lost`` the rig failures of the
+    whole run (namespace, reason).
     """
 
     def __init__(self, names: Sequence[str], spec: EpisodeSpec, *, rigs: Sequence[str] = ('/ehss',),
                  context=None, timeout: float = 10.0, step_timeout: float = 0.02,
-                 cancel: Callable[[], bool] | None = None, max_steps: int | None = None) -> None:
+                 cancel: Callable[[], bool] | None = None, max_steps: int | None = None,
+                 in_process: bool = False) -> None:
         if not rigs:
             raise ValueError('no rigs given')
         spaces = [normalise_namespace(r) for r in rigs]
@@ -569,8 +608,12 @@ class HilEvaluator:
         self.spec = spec
         self.max_steps = max_steps
         self.cancel = cancel or (lambda: False)
-        self.rigs = [Rig(ns, context=context, timeout=timeout, step_timeout=step_timeout, cancel=self.cancel)
-                     for ns in spaces]
+        if in_process:  # plant + controller nodes composed in this process, one per namespace given
+            from .inprocess import InProcessRig
+            self.rigs = [InProcessRig(spec, ns, context=context, cancel=self.cancel) for ns in spaces]
+        else:
+            self.rigs = [Rig(ns, context=context, timeout=timeout, step_timeout=step_timeout,
+                             cancel=self.cancel) for ns in spaces]
         self.errors: list[str] = []
         self.lost: list[tuple[str, str]] = []
         self.notes: list[str] = []

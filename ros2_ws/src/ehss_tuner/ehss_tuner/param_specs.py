@@ -48,6 +48,10 @@ TABLE = ParamTable([
     Spec('plant_namespace', '', "namespace of the plant and controller nodes (empty: the tuner's own)"),
     Spec('rigs', '', 'HIL rigs, namespaces separated by commas or spaces, e.g. /rig1,/rig2 (empty: one rig '
          'in plant_namespace); a Tune goal may list its own', check=_check_rigs),
+    Spec('hil_rig', 'dds', 'HIL rigs: dds (clients of running rigs, plant and controller nodes over DDS; '
+         "see rigs) or in_process (a plant and a controller node composed inside the tuner's process on "
+         'the model plant of model_plant, no DDS in the loop: the same episode, several times faster)',
+         choices=('dds', 'in_process')),
     Spec('episode_timeout', 10.0, 'HIL: service and start-up timeout per episode, and the longest wait for '
          'the next lockstep step', 's', 0.1, 3600.0),
     Spec('step_timeout', 0.02, 'HIL: extra time allowed per lockstep step', 's', 1e-5, 10.0),

@@ -97,11 +97,19 @@ class TunerNode(Node):
                            control_rate_hz=float(self._p('control_rate_hz')))
 
     def _hil(self, names, spec: EpisodeSpec, rigs: list[str], cancel=None) -> HilEvaluator:
+        """The HIL evaluator on ``rigs``, or (``hil_rig: in_process``) on one rig composed in this process
+        whose plant is the model evaluator's (``model_plant``)."""
+        in_process = self._p('hil_rig') == 'in_process'
+        if in_process:
+            from .inprocess import DEFAULT_NAMESPACE
+            spec.plant, src = self._model_plant()
+            rigs = [self.get_namespace().rstrip('/') + DEFAULT_NAMESPACE]
+            self.get_logger().info(f'HIL on a plant + controller composed in this process ({src} plant)')
         return HilEvaluator(names, spec, rigs=rigs, context=self.context,
                             timeout=float(self._p('episode_timeout')),
                             step_timeout=float(self._p('step_timeout')),
                             cancel=cancel or self.stopping.is_set,
-                            max_steps=int(self._p('max_episode_steps')))
+                            max_steps=int(self._p('max_episode_steps')), in_process=in_process)
 
     def _model_plant(self):
         """(PlantParams, where it came from) according to parameter model_plant."""
