@@ -195,6 +195,8 @@ def figures(s: dict) -> dict:
                                  'controller': ct.get('jit_compiled_after_ready')},
         'ready': s.get('ready'), 'sched': {'plant': pl.get('sched'), 'controller': ct.get('sched')},
         'rt_refused': {'plant': pl.get('rt_refused'), 'controller': ct.get('rt_refused')},
+        'recorded_step_gaps': (s.get('recorder') or {}).get('step_gaps'),
+        'recorded_messages': (s.get('recorder') or {}).get('messages'),
     }
 
 
@@ -232,6 +234,9 @@ def assess(name: str, rows: list[dict]) -> dict:
             'pass': all(not any(r['compiled_after_ready'].get(k) for k in ('plant', 'controller'))
                         for r in ok)},
     }
+    gaps = [r.get('recorded_step_gaps') for r in ok]
+    targets['nothing_lost_in_the_bag_every_run'] = {'value': gaps, 'target': 'recorder step gaps == 0',
+                                                    'pass': all(g == 0 for g in gaps)}
     if name == 'default':
         targets['zero_missing_every_run'] = {'value': max(missing) if missing else None, 'target': '== 0',
                                              'pass': bool(missing) and max(missing) == 0}
@@ -263,7 +268,8 @@ def _print_row(r: dict) -> None:
     print(f"  {r['config']} #{r['run']}: on time {100 * f if f is not None else float('nan'):.3f} % "
           f"(late {r['late']}, missing {r['missing']} of {r['ticks']}), objective {r['objective']:.4g} / "
           f"lockstep {r['lockstep_objective']:.4g} = {ratio if ratio is not None else float('nan'):.4f}; "
-          f"CPU {cpu}; p99 period error {r['period_error_us']['p99']:.0f} us", flush=True)
+          f"CPU {cpu}; p99 period error {r['period_error_us']['p99']:.0f} us; "
+          f"bag step gaps {r.get('recorded_step_gaps')}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,11 +2,17 @@
 
 Every per-tick topic of the lab (``plant_state``, ``valve_command``, ``joint_states``, ``reference``,
 ``controller_state``, ``/clock``) uses ``lab_qos``: reliable (or best effort), keep-last ``depth``,
-volatile. A deep queue matters: a reliable keep-last writer drops samples a subscriber has not
-acknowledged once ``depth`` are queued, so a recorder or HIL evaluator starved for a few milliseconds
-would lose lockstep states with depth 10 (measured: 11 of 501 lost). ``QOS_SPECS`` are the two start-up
-parameters every lab node declares to set it. ``latched_qos`` is for state that a late joiner must
-still get (the nodes' ``ready`` reports): reliable, transient local, keep-last 1 per writer.
+volatile. The depth is a trade: a reliable keep-last writer drops samples a subscriber has not
+acknowledged once ``depth`` are queued (readers acknowledge from their DDS receive thread, so what counts
+is how long a reader's whole process may be off the CPU): with depth 10 a HIL evaluator lost lockstep
+states (11 of 501), with 64 a realtime recorder lost 48 samples in one of three 20 s runs. But a deep
+writer history costs the writers on every send (perf: Fast DDS history searches and lock waits): at 10000 (the
+demo's setting until 2026-12-22) the realtime plant's period error p99 was 0.4-0.8 ms and 0.7-1.1 % of
+the answers late or missing, at 16-256 0.04-0.2 ms and 0.1-0.3 % (interleaved runs; docs/plant.md,
+"Writer history depth"). ``DEFAULT_DEPTH`` = 256 (0.26 s at
+1 kHz). ``QOS_SPECS`` are the two start-up parameters the plant and controller nodes declare to set
+it. ``latched_qos`` is for state that a late joiner must still get (the nodes' ``ready`` reports):
+reliable, transient local, keep-last 1 per writer.
 """
 from __future__ import annotations
 
@@ -14,15 +20,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .params import Spec
 
-DEFAULT_DEPTH = 1000
+DEFAULT_DEPTH = 256
 RELIABILITIES = ('reliable', 'best_effort')
 
 QOS_SPECS: tuple[Spec, ...] = (
     Spec('qos_reliability', 'reliable', 'QoS reliability of the per-tick lab topics', choices=RELIABILITIES,
          read_only=True),
-    Spec('qos_depth', DEFAULT_DEPTH, 'QoS history depth of the per-tick lab topics (1000 = 1 s at 1 kHz: a '
-         'reliable writer keeps every sample a starved subscriber has not acknowledged yet)', lo=1, hi=10000,
-         read_only=True),
+    Spec('qos_depth', DEFAULT_DEPTH, 'QoS history depth of the per-tick lab topics (256 = 0.26 s at 1 kHz: '
+         'a reliable writer keeps that many samples a subscriber has not acknowledged; deeper costs the '
+         'realtime loop time on every send)', lo=1, hi=10000, read_only=True),
 )
 
 

@@ -18,9 +18,6 @@ from typing import Any
 from ehss_lab.runtime import ManagedProcess, executable
 
 NS = '/ehss'
-#: deep publisher queues: a reliable keep-last writer drops what the recorder has not taken yet once
-#: ``depth`` samples are queued, so depth 10 loses data whenever the recorder stalls > 10 ms
-QOS_DEPTH = 10000
 
 
 @dataclass
@@ -274,7 +271,9 @@ def has_plant_parameters(bag: Path) -> bool:
 def _node_args(args, controller: str, mode: str, n_steps: int) -> tuple[list[str], list[str]]:
     """ROS arguments of the plant and the controller for one episode."""
     plant_args = ['-p', f'mode:={mode}', '-p', 'disturbance:=constant',
-                  '-p', f'dist_amplitude:={args.disturbance}', '-p', f'qos_depth:={QOS_DEPTH}']
+                  '-p', f'dist_amplitude:={args.disturbance}']
+    # the per-tick topics keep the nodes' qos_depth (ehss_common.qos.DEFAULT_DEPTH): a deeper writer history
+    # costs the realtime loop on every send (docs/plant.md, "Writer history depth")
     if mode == 'lockstep':
         plant_args += ['-p', 'paused:=true', '-p', f'max_steps:={n_steps}']
     timing = getattr(args, 'command_timing', 'tick')
@@ -284,7 +283,7 @@ def _node_args(args, controller: str, mode: str, n_steps: int) -> tuple[list[str
         plant_args += RT_PLANT if getattr(args, 'rt', False) else REALTIME_ARGS
     for p in args.plant_param:
         plant_args += ['-p', p]
-    ctrl_args = ['-p', f'controller:={controller}', '-p', f'qos_depth:={QOS_DEPTH}']
+    ctrl_args = ['-p', f'controller:={controller}']
     if args.reference:
         ctrl_args += ['-p', f'reference:={args.reference}']
     if mode == 'realtime':

@@ -23,12 +23,12 @@ def test_node_arguments_of_an_episode() -> None:
                               plant_param=['seed:=3'], controller_param=['x:=1'])
     plant, ctrl = orc._node_args(opts, 'pid', 'lockstep', 2000)
     assert plant == ['-p', 'mode:=lockstep', '-p', 'disturbance:=constant', '-p', 'dist_amplitude:=0.0',
-                     '-p', f'qos_depth:={orc.QOS_DEPTH}', '-p', 'paused:=true', '-p', 'max_steps:=2000',
+                     '-p', 'paused:=true', '-p', 'max_steps:=2000',
                      '-p', 'seed:=3']
-    assert ctrl == ['-p', 'controller:=pid', '-p', f'qos_depth:={orc.QOS_DEPTH}',
-                    '-p', 'reference:=sine:0.05,1', '-p', 'x:=1']
+    assert ctrl == ['-p', 'controller:=pid', '-p', 'reference:=sine:0.05,1', '-p', 'x:=1']
     plant_rt, _ = orc._node_args(orc.EpisodeOptions(), 'backstepping', 'realtime', 20000)
     assert 'paused:=true' not in plant_rt and 'dist_amplitude:=0.1' in plant_rt
+    assert not any(a.startswith('qos_depth') for a in plant_rt + plant + ctrl)  # the nodes' default depth
 
 
 SCORE = {'steps': 2001, 'duration': 2.0, 'objective': 0.8904, 'objective_error': 0.8,
