@@ -54,3 +54,18 @@ def call_service(executor, client, request, timeout: float = 10.0):
     if res is None:
         raise TimeoutError(f'service {client.srv_name} did not answer within {timeout} s')
     return res
+
+
+def param_msg(name: str, value):
+    """rcl_interfaces/Parameter message of a Python value, typed by the value (bool, int, float, str)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+
+    if isinstance(value, bool):
+        v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    elif isinstance(value, int):
+        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    elif isinstance(value, float):
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    else:
+        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    return Parameter(name=name, value=v)

@@ -12,23 +12,9 @@ import pytest
 
 from ehss_lab.runtime import ros_env
 from ehss_record.param_specs import RECORDER, REPLAY
-from rosutil import ROOT, call_service, executable_path, start_executable
+from rosutil import ROOT, call_service, executable_path, param_msg, start_executable
 
 NS = '/ehss_params_test'
-
-
-def _pmsg(name: str, value):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-
-    if isinstance(value, bool):
-        v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
-    elif isinstance(value, int):
-        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
-    elif isinstance(value, float):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    else:
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    return Parameter(name=name, value=v)
 
 
 def _served_descriptors(executor, node, target: str, names: list[str]) -> dict:
@@ -58,7 +44,7 @@ def _check_against_table(served: dict, table) -> None:
 def _set(executor, client, name: str, value):
     from rcl_interfaces.srv import SetParameters
 
-    return call_service(executor, client, SetParameters.Request(parameters=[_pmsg(name, value)]),
+    return call_service(executor, client, SetParameters.Request(parameters=[param_msg(name, value)]),
                         timeout=30).results[0]
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rosutil import ROOT, call_service, spin_until, start_executable, wait_for_match
+from rosutil import ROOT, call_service, param_msg, spin_until, start_executable, wait_for_match
 
 NS = '/ehss'
 PS, VC, REF = f'{NS}/plant_state', f'{NS}/valve_command', f'{NS}/reference'
@@ -42,20 +42,6 @@ def rig(tmp_path_factory):
     yield procs
     for p in procs.values():
         p.stop()
-
-
-def _pmsg(name: str, value):
-    from rcl_interfaces.msg import Parameter as ParameterMsg
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-    if isinstance(value, bool):
-        v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
-    elif isinstance(value, int):
-        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
-    elif isinstance(value, float):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    else:
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    return ParameterMsg(name=name, value=v)
 
 
 def _params(executor, node, target: str, names: list[str]) -> list:
@@ -87,7 +73,7 @@ def test_parameters_wrong_type_unknown_and_out_of_range_on_every_node(rig, ros_c
         before = _params(executor, node, target, known)
         cli = node.create_client(SetParameters, f'{NS}/{target}/set_parameters')
         for name, value in items:
-            res = call_service(executor, cli, SetParameters.Request(parameters=[_pmsg(name, value)]),
+            res = call_service(executor, cli, SetParameters.Request(parameters=[param_msg(name, value)]),
                                timeout=30).results[0]
             assert not res.successful and res.reason, (target, name, value)
             if name == 'no_such_parameter':

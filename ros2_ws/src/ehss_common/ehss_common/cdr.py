@@ -223,17 +223,22 @@ def _fixable_paths(msg_type, prefix: str = '') -> set[str]:
     return out
 
 
-def _spans(fmt: str, n_items: int) -> list[tuple[int, int]]:
-    """Byte span of each packed item of a '<...' struct format (padding 'x' belongs to no item)."""
-    spans = []
-    off = 0
+def _format_items(fmt: str):
+    """(count, code) of each item of a struct format, byte-order prefix skipped ('4s' -> (4, 's'))."""
     i = 1 if fmt.startswith(('<', '>', '=', '!', '@')) else 0
     while i < len(fmt):
         j = i
         while fmt[j].isdigit():
             j += 1
-        count = int(fmt[i:j]) if j > i else 1
-        code = fmt[j]
+        yield (int(fmt[i:j]) if j > i else 1), fmt[j]
+        i = j + 1
+
+
+def _spans(fmt: str, n_items: int) -> list[tuple[int, int]]:
+    """Byte span of each packed item of a '<...' struct format (padding 'x' belongs to no item)."""
+    spans = []
+    off = 0
+    for count, code in _format_items(fmt):
         if code == 'x':
             off += count
         elif code == 's':
@@ -244,7 +249,6 @@ def _spans(fmt: str, n_items: int) -> list[tuple[int, int]]:
             for _ in range(count):
                 spans.append((off, off + size))
                 off += size
-        i = j + 1
     if len(spans) != n_items:
         raise AssertionError(f'struct format {fmt!r}: {len(spans)} items, expected {n_items}')
     return spans
@@ -253,18 +257,11 @@ def _spans(fmt: str, n_items: int) -> list[tuple[int, int]]:
 def _codes(fmt: str) -> list[str]:
     """The struct code of each packed item of a '<...' format, in order ('Ns' for strings)."""
     out = []
-    i = 1 if fmt.startswith(('<', '>', '=', '!', '@')) else 0
-    while i < len(fmt):
-        j = i
-        while fmt[j].isdigit():
-            j += 1
-        count = int(fmt[i:j]) if j > i else 1
-        code = fmt[j]
+    for count, code in _format_items(fmt):
         if code == 's':
             out.append(f'{count}s')
         elif code != 'x':
             out.extend([code] * count)
-        i = j + 1
     return out
 
 
