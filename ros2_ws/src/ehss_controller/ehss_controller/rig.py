@@ -129,18 +129,30 @@ class ComposedRig:
         return {'step': np.arange(n + 1), **cols}
 
     def _configure(self, law, gains, reference) -> None:
-        params = []
+        params: dict[str, object] = {}
         if law is not None:
-            params.append(Parameter('controller', value=str(law)))
+            params['controller'] = str(law)
         if reference is not None:
-            params.append(Parameter('reference', value=str(reference)))
+            params['reference'] = str(reference)
         target = law or self.controller.session.law
-        for name, v in (gains or {}).items():
-            spec = self.controller.get_parameter(f'{target}.{name}')
-            params.append(Parameter(f'{target}.{name}', value=int(round(v)) if isinstance(spec.value, int)
-                                    else float(v)))
-        if params:
-            res = self.controller.set_parameters_atomically(params)
+        params.update({f'{target}.{name}': v for name, v in (gains or {}).items()})
+        self.set_controller(params)
+
+    def set_controller(self, params: Mapping[str, object]) -> None:
+        """Set controller parameters by full name (``controller``, ``reference``, ``<law>.<gain>``) in one
+        all-or-nothing call through the node's own checks; numbers take the declared type (an integer
+        gain is rounded). ``ValueError`` with the node's reason when it refuses."""
+        ctl = self.controller
+        msgs = []
+        for name, v in params.items():
+            declared = ctl.get_parameter(name).value if ctl.has_parameter(name) else None
+            if isinstance(declared, int) and not isinstance(declared, bool):
+                v = int(round(v))
+            elif isinstance(declared, float):
+                v = float(v)
+            msgs.append(Parameter(name, value=v))
+        if msgs:
+            res = ctl.set_parameters_atomically(msgs)
             if not res.successful:
                 raise ValueError(f'controller refused the episode parameters: {res.reason}')
 

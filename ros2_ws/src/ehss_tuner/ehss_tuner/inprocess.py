@@ -129,15 +129,10 @@ class InProcessRig:
 
     def _configure(self, params: dict) -> None:
         """Set the controller's law, reference and gains in one all-or-nothing call (its own checks)."""
-        ctl = self.rig.controller
-        msgs = []
-        for name, v in params.items():
-            declared = ctl.get_parameter(name).value if ctl.has_parameter(name) else None
-            msgs.append(Parameter(name, value=int(round(v)) if isinstance(declared, int)
-                                  and not isinstance(declared, bool) else v))
-        res = ctl.set_parameters_atomically(msgs)
-        if not res.successful:
-            raise EpisodeError(f'controller refused the episode parameters: {res.reason}')
+        try:
+            self.rig.set_controller(params)
+        except ValueError as exc:
+            raise EpisodeError(str(exc)) from None
 
     def close(self) -> None:
         """Destroy the nodes."""
