@@ -21,8 +21,8 @@ import pytest
 from ehss_lab import runtime
 from rosutil import ROOT, ros_env, start_executable
 
-SCAN = [ROOT / 'tools', ROOT / 'tests', ROOT / 'ros2_ws' / 'src' / 'ehss_lab', ROOT / 'ehss-env.sh',
-        ROOT / '.ci' / 'run']
+SCAN = [ROOT / 'tools', ROOT / 'benchmarks', ROOT / 'studies', ROOT / 'tests',
+        ROOT / 'ros2_ws' / 'src' / 'ehss_lab', ROOT / 'ehss-env.sh', ROOT / '.ci' / 'run']
 CONFIGS = sorted((ROOT / 'ros2_ws' / 'src').glob('*/config/*'))
 TEXT_SUFFIXES = {'', '.py', '.sh', '.bash', '.yaml', '.yml', '.xml', '.toml', '.cfg', '.json', '.md'}
 
@@ -105,12 +105,13 @@ ROS_WORDS = ('rclpy', 'ros2_ws', 'INSTALL', 'ehss_lab')
 
 
 def test_every_ros_script_keeps_discovery_local() -> None:
-    """A script under tools/ that starts ROS (rclpy.init or a node executable) sets the containment
-    variables itself or through ``ehss_lab.runtime``, or is a CLI module that runs only under tools/ehss
-    (which sources ehss-env.sh)."""
+    """A script under tools/, benchmarks/ or studies/ that starts ROS (rclpy.init or a node executable) sets
+    the containment variables itself or through ``ehss_lab.runtime``, or is a CLI module that runs only
+    under tools/ehss (which sources ehss-env.sh)."""
     checked = []
     lab = ROOT / 'ros2_ws' / 'src' / 'ehss_lab' / 'ehss_lab'
-    for f in sorted((ROOT / 'tools').rglob('*.py')) + [lab / 'reproduce.py']:
+    scripts = [f for d in ('tools', 'benchmarks', 'studies') for f in sorted((ROOT / d).rglob('*.py'))]
+    for f in scripts + [lab / 'reproduce.py']:
         text = _read(f)
         if not ROS_USE.search(text) or not any(w in text for w in ROS_WORDS):
             continue
@@ -119,7 +120,7 @@ def test_every_ros_script_keeps_discovery_local() -> None:
         via_cli = rel.parts[:2] == ('tools', 'ehss_cli')
         assert sets_itself or via_cli, f'{rel} starts ROS without keeping discovery on localhost'
         checked.append(str(rel))
-    must = {'tools/soak.py', 'tools/ehss_cli/demo.py', str(lab.relative_to(ROOT) / 'reproduce.py')}
+    must = {'benchmarks/soak.py', 'tools/ehss_cli/demo.py', str(lab.relative_to(ROOT) / 'reproduce.py')}
     assert must <= set(checked), must - set(checked)
     # tests: every subprocess goes through rosutil (ros_env) or inherits the os.environ conftest sets
     conftest = _read(ROOT / 'tests' / 'conftest.py')

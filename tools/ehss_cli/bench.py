@@ -1,6 +1,6 @@
-"""`tools/ehss bench [NAME ...]`: run the benchmarks (tools/bench_NAME.py).
+"""`tools/ehss bench [NAME ...]`: run the benchmarks (benchmarks/bench_NAME.py).
 
-Each benchmark prints a table and writes bench/results/NAME.json with, for every figure, the
+Each benchmark prints a table and writes benchmarks/results/NAME.json with, for every figure, the
 project's value, the baseline measured in the same run, their ratio, the repeats and the machine.
 """
 
@@ -10,7 +10,8 @@ import argparse
 
 from ehss_cli import scripts
 
-HELP = 'run benchmarks (all, or the named ones); each prints a table and writes bench/results/NAME.json'
+HELP = ('run benchmarks (all, or the named ones); each prints a table and writes '
+        'benchmarks/results/NAME.json')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

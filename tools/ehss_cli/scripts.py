@@ -1,4 +1,4 @@
-"""Shared runner for script families under tools/ (bench_NAME.py, study_NAME.py).
+"""Shared runner for the script families: benchmarks/bench_NAME.py and studies/study_NAME.py.
 
 A script whose peers are not part of the set-up (``EXTRAS``: the optimisers `bench abc` compares with)
 gets them installed on first use, pinned, by ``tools/setup.sh --extras NAME``.
@@ -14,6 +14,8 @@ from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parents[1]
 ROOT = TOOLS.parent
+#: family -> the folder of its scripts (each writes its results into FOLDER/results/)
+FOLDERS = {'bench': ROOT / 'benchmarks', 'study': ROOT / 'studies'}
 
 #: (family, script) -> extras of tools/setup.sh it needs, with the files that pin them
 EXTRAS = {('bench', 'abc'): 'bench'}
@@ -23,8 +25,8 @@ EXTRAS_WHAT = {'bench': 'the peer optimisers mealpy, niapy and beecolpy (with pa
 
 
 def available(prefix: str) -> list[str]:
-    """Names of the scripts present under tools/ as ``{prefix}_NAME.py``."""
-    return sorted(p.stem[len(prefix) + 1:] for p in TOOLS.glob(f'{prefix}_*.py'))
+    """Names of the scripts present in the family's folder as ``{prefix}_NAME.py``."""
+    return sorted(p.stem[len(prefix) + 1:] for p in FOLDERS[prefix].glob(f'{prefix}_*.py'))
 
 
 def add_arguments(parser: argparse.ArgumentParser, prefix: str) -> None:
@@ -86,6 +88,7 @@ def run(args: argparse.Namespace, prefix: str) -> int:
         if ensure_extras(prefix, name) != 0:
             rc |= 1
             continue
-        cmd = [sys.executable, str(TOOLS / f'{prefix}_{name}.py')] + (['--quick'] if args.quick else [])
+        script = FOLDERS[prefix] / f'{prefix}_{name}.py'
+        cmd = [sys.executable, str(script)] + (['--quick'] if args.quick else [])
         rc |= subprocess.call(cmd)
     return rc

@@ -1,6 +1,6 @@
-"""`tools/ehss study [NAME ...]`: run the numerical studies (tools/study_NAME.py).
+"""`tools/ehss study [NAME ...]`: run the numerical studies (studies/study_NAME.py).
 
-Each study prints a table and writes bench/results/NAME.json (e.g. the discrete-time study of the
+Each study prints a table and writes studies/results/NAME.json (e.g. the discrete-time study of the
 paper's backstepping law against the control rate).
 """
 
@@ -10,7 +10,7 @@ import argparse
 
 from ehss_cli import scripts
 
-HELP = 'run numerical studies (all, or the named ones); each writes bench/results/NAME.json'
+HELP = 'run numerical studies (all, or the named ones); each writes studies/results/NAME.json'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -133,13 +133,8 @@ def run(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------- in-process
 def _run_local(args, names, lo, hi, logs) -> int:
     from ehss_tuner.abc import ABC
-    from ehss_tuner.evaluators import (
-        EpisodeError,
-        EpisodeSpec,
-        ModelEvaluator,
-        reference_text,
-        validate_gains,
-    )
+    from ehss_tuner.episodes import EpisodeError, EpisodeSpec, validate_gains
+    from ehss_tuner.evaluators import ModelEvaluator, reference_text
     from ehss_tuner.results import write_results
     why = validate_gains(args.controller, names)
     if why:

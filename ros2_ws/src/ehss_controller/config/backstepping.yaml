@@ -2,7 +2,7 @@
 # d_hat and dkl_hat from their coefficients in V_dot, the known terms cancelled
 # (docs/controllers.md, "Adaptive backstepping", B1-B9). Settles to < 1 mm on the 0.2 m step with
 # d = 0.1 m/s and stays off the current limit with 0-2 ticks of command delay
-# (tools/study_delay.py).
+# (studies/study_delay.py).
 # Use: ros2 run ehss_controller controller --ros-args --params-file config/backstepping.yaml
 /**/ehss_controller:
   ros__parameters:

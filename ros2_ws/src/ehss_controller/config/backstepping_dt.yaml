@@ -1,7 +1,7 @@
 # backstepping_dt: sampled-data adaptive backstepping for the 1 kHz loop
 # (docs/backstepping-1khz.md).
 # Gains: robust ABC over command delays 0/2 ticks, current limits 10/50 mA, d = 0/0.1 m/s and the
-# paper's four references (tools/study_delay.py --tune).
+# paper's four references (studies/study_delay.py --tune).
 # Use: ros2 run ehss_controller controller --ros-args --params-file config/backstepping_dt.yaml
 /**/ehss_controller:
   ros__parameters:

@@ -26,12 +26,12 @@ SHIPPED: dict[str, tuple[str, dict[str, float], str]] = {
         'd_hat and dkl_hat from their coefficients in V_dot, the known terms cancelled\n'
         '(docs/controllers.md, "Adaptive backstepping", B1-B9). Settles to < 1 mm on the 0.2 m step with\n'
         'd = 0.1 m/s and stays off the current limit with 0-2 ticks of command delay\n'
-        '(tools/study_delay.py).')),
+        '(studies/study_delay.py).')),
     'backstepping_dt': ('backstepping_dt', {}, (
         'backstepping_dt: sampled-data adaptive backstepping for the 1 kHz loop\n'
         '(docs/backstepping-1khz.md).\n'
         'Gains: robust ABC over command delays 0/2 ticks, current limits 10/50 mA, d = 0/0.1 m/s and the\n'
-        "paper's four references (tools/study_delay.py --tune).")),
+        "paper's four references (studies/study_delay.py --tune).")),
     'backstepping_paper': ('backstepping_paper', dict(laws.PAPER_BACKSTEPPING), (
         "backstepping_paper: the paper's adaptive backstepping as printed, in its most literal reading\n"
         "(eqs. 3.6-3.10, 3.16, 3.8) with the paper's Table 2 gains lambda = 13.5585, gamma1 = 1e-10\n"

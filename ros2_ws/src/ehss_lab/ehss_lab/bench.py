@@ -93,9 +93,11 @@ def figure_table(figures: Iterable[dict], width: int = 78) -> str:
     return '\n'.join(lines)
 
 
-def results_dir() -> Path:
-    """bench/results of the checkout."""
-    return repo_root() / 'bench' / 'results'
+def results_dir(room: str = 'benchmarks') -> Path:
+    """The result folder of a room of the checkout: ``benchmarks/results`` or ``studies/results``."""
+    if room not in ('benchmarks', 'studies'):
+        raise ValueError(f'room {room!r}: benchmarks or studies')
+    return repo_root() / room / 'results'
 
 
 def utc_now() -> str:
@@ -109,9 +111,9 @@ class Run:
     the start and now) and ``elapsed_s`` to the payload unless it has them, writes it as JSON and prints
     where it went."""
 
-    def __init__(self, name: str, out: Path | str | None = None) -> None:
+    def __init__(self, name: str, out: Path | str | None = None, room: str = 'benchmarks') -> None:
         self.name = name
-        self.out = Path(out) if out is not None else results_dir() / f'{name}.json'
+        self.out = Path(out) if out is not None else results_dir(room) / f'{name}.json'
         self.date = utc_now()
         self.loadavg_at_start = os.getloadavg()
         self._t0 = time.monotonic()
@@ -136,3 +138,11 @@ def write_json(path: Path | str, data: dict) -> Path:
     path.write_text(json.dumps(data, indent=1, default=float) + '\n')
     print(f'wrote {path}')
     return path
+
+
+def paper_optimum() -> tuple[str, dict]:
+    """The paper's law and Table 2's optimum (lambda 13.5585, gamma1 1e-10, the other gains as the Table 2
+    ABC run fixes them: ``ehss_controller.experiments.TABLE2``): bang-bang at the 10 mA controller limit.
+    Shared by ``bench plant`` and the plant envelope study."""
+    from ehss_controller.experiments import TABLE2
+    return TABLE2.law, dict(TABLE2.base_gains, **{'lambda': 13.5585, 'gamma1': 1e-10})

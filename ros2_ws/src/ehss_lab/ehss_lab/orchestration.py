@@ -2,7 +2,7 @@
 executables, matched, reset and driven to the end of an episode by an own rclpy node (the
 ``Orchestrator``), then stopped in data-flow order; plus the demo's one-screen summary.
 
-Used by ``tools/ehss demo`` (and its ``--compare`` runs), the soak (``tools/soak.py``) and tests.
+Used by ``tools/ehss demo`` (and its ``--compare`` runs), the soak (``benchmarks/soak.py``) and tests.
 """
 
 from __future__ import annotations

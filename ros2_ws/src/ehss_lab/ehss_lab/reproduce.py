@@ -89,7 +89,7 @@ def plant_for(ref_key: str, duration: float):
 
 
 def spec_for(law: str, ref_key: str, duration: float, base: dict | None = None, seed: int = 0):
-    from ehss_tuner.evaluators import EpisodeSpec
+    from ehss_tuner.episodes import EpisodeSpec
 
     return EpisodeSpec(law=law, base_gains=dict(base or {}), plant=plant_for(ref_key, duration),
                        reference=REFERENCES[ref_key][0], duration=duration, seed=seed)
@@ -209,7 +209,7 @@ class Rig:
         self.evaluators: dict[tuple, object] = {}
 
     def episode(self, key: str, law: str, gains: dict, duration: float, bag: Path) -> dict:
-        from ehss_tuner.evaluators import EpisodeSpec
+        from ehss_tuner.episodes import EpisodeSpec
         from ehss_tuner.hil import Rig
 
         if 'hil' not in self.evaluators:
@@ -607,7 +607,7 @@ def report_only(out: Path, make_report: MakeReport) -> int:
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
-    """The options of ``tools/ehss reproduce`` (and ``tools/reproduce.py``)."""
+    """The options of ``tools/ehss reproduce``."""
     ap.add_argument('--quick', action='store_true',
                     help='tiny budget (colony 10, 3 cycles, 2 seeds, 4 s episodes): a smoke run')
     ap.add_argument('--out', type=Path, default=None, help='report folder (default docs/results)')
@@ -660,10 +660,3 @@ def run(args: argparse.Namespace, make_report: MakeReport) -> int:
     report = write_report(out, data)
     log(f'stage 4/4: report {report} ({data["wall_s"] / 60:.1f} min)')
     return 0
-
-
-def main(argv: list[str] | None, make_report: MakeReport) -> int:
-    """Command line of the pipeline (``tools/reproduce.py``)."""
-    ap = argparse.ArgumentParser(prog='tools/ehss reproduce', description=__doc__.split('\n\n')[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv), make_report)

@@ -372,7 +372,8 @@ def _version(dist: str) -> str | None:
         return None
 
 
-def git_commit(root: Path | None = None, paths: Sequence[str] = ('ros2_ws', 'tools')) -> str:
+def git_commit(root: Path | None = None,
+               paths: Sequence[str] = ('ros2_ws', 'tools', 'benchmarks', 'studies')) -> str:
     """Short commit of the checkout, with ' + uncommitted changes' when ``paths`` differ from it."""
     root = root or repo_root()
     try:

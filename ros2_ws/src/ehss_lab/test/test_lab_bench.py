@@ -52,4 +52,5 @@ def test_run_writes_the_payload_with_machine_load_and_date(tmp_path: Path) -> No
     assert data['name'] == 'unit' and data['date'].endswith('Z') and data['extra'] == 1.5
     assert len(data['machine']['loadavg_at_start']) == 3 and len(data['machine']['loadavg_at_end']) == 3
     assert data['figures'][0]['ratio'] == 0.5 and data['elapsed_s'] >= 0
-    assert bench.results_dir().name == 'results' and bench.results_dir().parent.name == 'bench'
+    assert bench.results_dir().name == 'results' and bench.results_dir().parent.name == 'benchmarks'
+    assert bench.results_dir('studies').parent.name == 'studies'

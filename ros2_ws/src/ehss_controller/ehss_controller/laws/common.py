@@ -118,7 +118,7 @@ GAIN_TABLE: dict[str, tuple[GainSpec, ...]] = {
                  'anti-windup back-calculation time constant (0 = no anti-windup)'),
     ),
     # sampled-data adaptive backstepping (docs/backstepping-1khz.md); defaults = config/backstepping_dt.yaml
-    # (robust ABC optimum of tools/study_delay.py --tune over delays 0/2 ticks, limits 10/50 mA,
+    # (robust ABC optimum of studies/study_delay.py --tune over delays 0/2 ticks, limits 10/50 mA,
     # d 0/0.1 m/s and the four references, rounded to 4 digits)
     'backstepping_dt': (
         GainSpec('c1', 100.0, 0.1, 2000.0, '1/s', 'position-error pole c1 (D3); keep c1 dt << 1',

@@ -9,9 +9,9 @@
 - each on 1 core and on every core (``prange``, one kernel per core).
 
 Two flops per FMA. Prints one JSON object: GFLOP/s (wall and per CPU-second), the FMA instructions found
-in the compiled code, the CPU name. Used by ``tools/bench_tuner.py``.
+in the compiled code, the CPU name. Used by ``benchmarks/bench_tuner.py``.
 
-    tools/flops_peak.py [--wide] [--seconds 0.5]
+    benchmarks/flops_peak.py [--wide] [--seconds 0.5]
 """
 
 from __future__ import annotations

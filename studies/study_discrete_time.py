@@ -5,13 +5,13 @@ Runs the paper's first experiment (r = 0.2 m step, constant velocity disturbance
 plant = ``closed_loop.paper_step_plant()``: Table 1 + contact load, controller nominal model = Table 1,
 current limit 10 mA) with the backstepping law at control rates 1, 2, 5, 10, 20 kHz (the plant tick
 shrinks to the control period above 1 kHz), for the paper-faithful configuration and three variants,
-prints a table and writes bench/results/discrete_time.json.
+prints a table and writes studies/results/discrete_time.json.
 
 Metrics (``ehss_controller.objective.metrics``): objective (5.1) (G1 = G2 = 1, samples every 0.01 s), RMS
 error, steady-state error (mean |e1| over the last 25 % = 15..20 s), max |u|, fraction of ticks at the
 current limit, total variation of u per second over the steady-state window.
 
-Usage: tools/study_discrete_time.py [--duration 20] [--rates 1000,2000,5000,10000,20000] [--out PATH]
+Usage: studies/study_discrete_time.py [--duration 20] [--rates 1000,2000,5000,10000,20000] [--out PATH]
 """
 from __future__ import annotations
 
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--duration', type=float, default=20.0)
     ap.add_argument('--rates', default='1000,2000,5000,10000,20000')
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'discrete_time.json'))
+    ap.add_argument('--out', default=str(ROOT / 'studies' / 'results' / 'discrete_time.json'))
     a = ap.parse_args(argv)
     result = run(a.duration, [int(x) for x in a.rates.split(',')])
     print(table(result))

@@ -6,9 +6,9 @@ where each thread takes a block of candidates and runs the *tick* loop outside a
 inside, the plant states in (4, block) arrays and the traces tick-major (n+1, N); the per-candidate work
 calls the same jitted kernels (``measure``, ``laws.control_step``, ``model._advance``), so every
 objective is bit for bit the present evaluator's. Measured against ``simulate_batch`` on the same
-candidates, alternating, process CPU time and wall time. Writes bench/results/study_soa.json.
+candidates, alternating, process CPU time and wall time. Writes studies/results/study_soa.json.
 
-    tools/study_soa.py [--episodes 25] [--duration 20] [--repeats 3] [--block 8]
+    studies/study_soa.py [--episodes 25] [--duration 20] [--repeats 3] [--block 8]
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--duration', type=float, default=20.0)
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--block', type=int, default=8)
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'study_soa.json'))
+    ap.add_argument('--out', default=str(ROOT / 'studies' / 'results' / 'study_soa.json'))
     args = ap.parse_args(argv)
     plant = paper_step_plant()
     rng = np.random.default_rng(0)

@@ -24,11 +24,11 @@ fresh clone); ``--cold empty`` clears it and lets the first run's nodes compile 
 the bridge (``tools/ehss live`` on a free port, no dashboard) and a viewer subscribed to every channel
 (``ehss_live live_client``), or the command CMD.
 
-    tools/bench_realtime.py                       # 5 x 20 s per configuration (the lead's final run)
-    tools/bench_realtime.py --quick               # 2 x 5 s per configuration
-    tools/bench_realtime.py --configs default,split='--placement split' --runs 3 --duration 10
+    benchmarks/bench_realtime.py                       # 5 x 20 s per configuration (the lead's final run)
+    benchmarks/bench_realtime.py --quick               # 2 x 5 s per configuration
+    benchmarks/bench_realtime.py --configs default,split='--placement split' --runs 3 --duration 10
 
-Writes bench/results/realtime.json (``--out`` elsewhere): per configuration the runs, the medians and
+Writes benchmarks/results/realtime.json (``--out`` elsewhere): per configuration the runs, the medians and
 worst cases, every target with PASS/FAIL, by how much it is missed, and the remaining per-tick cost.
 """
 
@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                     help='cycle through the configurations run by run (A/B comparisons under a varying load)')
     ap.add_argument('--quick', action='store_true', help='2 runs of 5 s per configuration')
     ap.add_argument('--out', type=Path, default=None,
-                    help='result JSON (default bench/results/realtime.json)')
+                    help='result JSON (default benchmarks/results/realtime.json)')
     args = ap.parse_args(argv)
     if args.quick:
         args.runs, args.duration = 2, 5.0

@@ -5,10 +5,10 @@ Peers: mealpy OriginalABC, niapy ArtificialBeeColonyAlgorithm, beecolpy abc, sci
 Every optimiser gets exactly the same evaluation budget (5,000 and 50,000): the objective wrapper counts
 calls and stops the run when the budget is spent, and the best value among the first ``budget``
 evaluations is scored.  Optimiser overhead per evaluation = (wall time - time inside the objective) /
-evaluations.  Medians over seeds.  Writes bench/results/abc.json.
+evaluations.  Medians over seeds.  Writes benchmarks/results/abc.json.
 
-    tools/bench_abc.py            # 10 seeds, both budgets (~3-5 min on 2 vCPU)
-    tools/bench_abc.py --quick    # 3 seeds
+    benchmarks/bench_abc.py            # 10 seeds, both budgets (~3-5 min on 2 vCPU)
+    benchmarks/bench_abc.py --quick    # 3 seeds
 """
 
 from __future__ import annotations
@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='3 seeds instead of 10')
     ap.add_argument('--seeds', type=int, default=None, help='seeds (repeats) per optimiser and budget')
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'abc.json'), help='result file')
+    ap.add_argument('--out', default=str(ROOT / 'benchmarks' / 'results' / 'abc.json'), help='result file')
     args = ap.parse_args(argv)
     seeds = args.seeds or (3 if args.quick else 10)
     budgets = (5000, 50000)

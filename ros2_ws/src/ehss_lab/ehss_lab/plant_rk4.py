@@ -1,4 +1,4 @@
-"""The plant's previous integration scheme, kept for comparisons only (benchmarks, envelope study).
+"""The plant's previous integration scheme, kept for comparisons only (``bench plant``, envelope study).
 
 ``n`` classic RK4 sub-steps per 1 ms tick (3 before the envelope work) on the model's own right-hand side
 (``ehss_plant.model._rhs``: the same physical valve and load), spool lag off. The product kernel is
@@ -73,3 +73,8 @@ def pid_batch(N: int, p: np.ndarray, n: int, kp: float, ki: float, kd: float, r:
     for j in numba.prange(N):
         out[j] = pid_episode(p, n, kp, ki, kd, r, 0)[0]
     return out
+
+
+def rk4_states(x0: np.ndarray, U: np.ndarray, p: np.ndarray, n_sub: int = 3) -> np.ndarray:
+    """States (n+1, 4) of ``n_sub`` RK4 sub-steps per tick (the pre-envelope scheme) on the same model."""
+    return rk4_run(np.asarray(x0, dtype=float), np.asarray(U, dtype=float), p, int(n_sub))

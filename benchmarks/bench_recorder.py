@@ -10,9 +10,9 @@ per message), and the baseline: a process with raw subscriptions on an EventsExe
 Per receiver: messages recorded / sent, lost (step gaps), CPU per message [us] and CPU % of one core
 over the publishing time (psutil); ratios to the baseline. Target: the recorder <= 15 % of a core.
 
-    tools/bench_recorder.py            # 3 repeats, 1000 steps/s, 4 s each
-    tools/bench_recorder.py --quick    # 1 repeat, 2 s each
-Writes bench/results/recorder.json.
+    benchmarks/bench_recorder.py            # 3 repeats, 1000 steps/s, 4 s each
+    benchmarks/bench_recorder.py --quick    # 1 repeat, 2 s each
+Writes benchmarks/results/recorder.json.
 """
 
 from __future__ import annotations
@@ -220,7 +220,7 @@ def main() -> int:
             print(f'{r["steps_per_s"]:8.0f} {kind:<16} {a["received"]:7.0f}/{a["sent"]:<7.0f} '
                   f'{a["lost"]:5.0f} {a["cpu_us_per_msg"]:7.1f} {a["cpu_percent"]:5.1f} '
                   f'{a["cpu_us_per_msg"] / base:16.2f}')
-    out = ROOT / 'bench' / 'results' / 'recorder.json'
+    out = ROOT / 'benchmarks' / 'results' / 'recorder.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         'name': 'recorder',

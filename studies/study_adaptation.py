@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Adaptation study of the ``backstepping`` law (bench/results/adaptation.json, docs/figures/adaptation.png).
+"""Adaptation study of the ``backstepping`` law (studies/results/adaptation.json,
+docs/figures/adaptation.png).
 
 All runs: closed_loop.simulate at 1 kHz, 20 s (40 s for the convergence runs), controller current limit
 10 mA, controller nominal model = Table 1 (it knows kl, not dkl, the contact load or d).
@@ -18,7 +19,7 @@ All runs: closed_loop.simulate at 1 kHz, 20 s (40 s for the convergence runs), c
 4. ``reread_steady_state``: where the 17 mm steady error of the re-read law at lambda = 5 comes from
    (d alone, stiffness alone, both; the share of the surface offset that holds the valve current).
 
-Usage: tools/study_adaptation.py [--quick] [--no-plot]
+Usage: studies/study_adaptation.py [--quick] [--no-plot]
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / 'bench' / 'results' / 'adaptation.json'
+OUT = ROOT / 'studies' / 'results' / 'adaptation.json'
 FIG = ROOT / 'docs' / 'figures' / 'adaptation.png'
 OFF = {'gamma1': 0.0, 'omega_d': 0.0}
 OBSERVER_ONLY = {'gamma1': 0.0}

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The controller current limit behind the paper's results (bench/results/current_limit.json).
+"""The controller current limit behind the paper's results (studies/results/current_limit.json).
 
 The paper gives no current limit; the lab's controllers default to 10 mA. This study repeats the paper's
 comparison at controller limits of 10, 20, 30 and 50 mA (model, 1 kHz, 20 s, the paper's four experiments
@@ -17,7 +17,7 @@ from ``ehss_controller.experiments``; the plant's own valve has no tighter limit
 For each limit it records which of the paper's claims hold (section 5) and how close the Table 2
 experiment comes to the paper's numbers (objective 2.1368 at lambda = 13.558).
 
-Usage: tools/study_current_limit.py [--quick]
+Usage: studies/study_current_limit.py [--quick]
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / 'bench' / 'results' / 'current_limit.json'
+OUT = ROOT / 'studies' / 'results' / 'current_limit.json'
 LIMITS = (0.01, 0.02, 0.03, 0.05)
 REFS = ('step_0.2', 'step_0.3', 'sine', 'multisine')
 PAPER_OBJECTIVE, PAPER_LAMBDA = 2.1368, 13.5585

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Study of ``backstepping_dt``, the adaptive backstepping that works at 1 kHz (issue 8).
 
-One run, one JSON (bench/results/backstepping_dt.json), all at a 1 kHz zero-order-hold control loop unless
+One run, one JSON (studies/results/backstepping_dt.json), all at a 1 kHz zero-order-hold control loop unless
 stated, on the paper's four references (20 s each; plant = Table 1 + vibrator-ground contact load, the
 controller's nominal model = Table 1, current limit 10 mA):
 
@@ -16,12 +16,12 @@ Sections:
    p = -(lambda^4 + lambda^3/2 + lambda) (docs/backstepping-1khz.md, D1); the sampled loop is stable only
    for |p| T < 2. Measured with the paper's lambda = 13.5585 (adaptation off, sat(h/0.05)) over control
    rates around the predicted 17.5 kHz, and over lambda at 1 kHz. (The full 1-20 kHz table of the
-   paper-faithful law is tools/study_discrete_time.py, bench/results/discrete_time.json.)
+   paper-faithful law is studies/study_discrete_time.py, studies/results/discrete_time.json.)
 2. ``tuning``: ABC (ehss_tuner.abc, canonical, phi in [-1, 1]) + the model evaluator
    (ehss_tuner.evaluators.ModelEvaluator = closed_loop.simulate_batch) with the SAME budget for
    backstepping_dt, smc and pid, per reference (the paper's protocol), over each law's GAIN_TABLE
    ``tune`` ranges. The shipped backstepping_dt gains are not tuned here but by the robust ABC of
-   tools/study_delay.py --tune (command delays, current limits, d); the per-reference SMC and PID gains
+   studies/study_delay.py --tune (command delays, current limits, d); the per-reference SMC and PID gains
    tuned here are that study's strongest baselines.
 3. ``evaluation``: shipped gains vs SMC/PID (tuned in this run, and their shipped defaults): objective,
    RMS and steady-state error, max |u|, saturation (whole run and steady state = last 25 %), total
@@ -30,7 +30,7 @@ Sections:
    temperature ramp 2..12 s, stiffness step +5000 N/m at 10 s, d = 0.1 m/s) on all four references;
    d = 0.1 m/s on all four; sensor noise; control rates 1..20 kHz. Adaptive estimates: min/max over the run.
 
-Usage: tools/study_backstepping_dt.py [--colony 30] [--cycles 30] [--seed 1] [--quick]
+Usage: studies/study_backstepping_dt.py [--colony 30] [--cycles 30] [--seed 1] [--quick]
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ import numpy as np
 from ehss_lab import runtime
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / 'bench' / 'results' / 'backstepping_dt.json'
+OUT = ROOT / 'studies' / 'results' / 'backstepping_dt.json'
 
 LAWS = ('backstepping_dt', 'smc', 'pid')
 #: tuned gains per law (the rest at GAIN_TABLE defaults); ranges = GainSpec.tune
@@ -166,7 +166,8 @@ def _abc(func, law: str, colony: int, cycles: int, seed: int):
 
 
 def tune_one(law: str, ref: str, colony: int, cycles: int, seed: int) -> dict:
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
     names = list(TUNED[law])
     spec = EpisodeSpec(law=law, plant=plant_for(ref), reference=reference(ref), duration=DURATION)
     ev = ModelEvaluator(names, spec)
@@ -179,7 +180,7 @@ def tune_one(law: str, ref: str, colony: int, cycles: int, seed: int) -> dict:
 
 def shipped_gains() -> dict[str, float]:
     """The shipped gains: GAIN_TABLE['backstepping_dt'] defaults (= config/backstepping_dt.yaml, generated
-    from the table; tuned by tools/study_delay.py --tune)."""
+    from the table; tuned by studies/study_delay.py --tune)."""
     from ehss_controller import laws
     names = laws.gain_names('backstepping_dt')
     return dict(zip(names, laws.gain_vector('backstepping_dt').tolist(), strict=True))

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Delay and current-limit robustness of the laws at the 1 kHz card rate (bench/results/delay.json).
+"""Delay and current-limit robustness of the laws at the 1 kHz card rate (studies/results/delay.json).
 
 Grid: the paper's four references (``ehss_controller.experiments``) x command delay 0, 1, 2 plant ticks
 (``closed_loop.simulate_batch(command_delay_ticks=...)``: the command answering state k reaches the valve
@@ -9,7 +9,7 @@ d = 0 and 0.1 m/s x controller current limit 10, 20, 50 mA; 20 s episodes, plant
 Per law and grid point: objective (5.1), steady-state error, share of steady-state ticks at the current
 limit, TV(u) in steady state. The baseline of a grid point is the best (lowest objective) of SMC and PID
 with their shipped defaults and with the per-reference ABC gains of the 1 kHz study
-(tools/study_backstepping_dt.py, tuned at delay 0 and 10 mA). Acceptance of ``backstepping_dt``: smooth
+(studies/study_backstepping_dt.py, tuned at delay 0 and 10 mA). Acceptance of ``backstepping_dt``: smooth
 (no steady-state tick at the limit, TV_ss <= 1.05 TV_ss(SMC default) + 1e-6 A/s) and objective within
 2x the baseline at every grid point; of ``backstepping``: settles (steady-state error < 1 mm on the steps)
 and no steady-state tick at the limit at every grid point.
@@ -27,7 +27,7 @@ a delay).
 state 0..N ticks old (N = 2, 4, 8, 16; uniform, seeded) on the 0.2 m step with d = 0.1 m/s, 10 mA, and
 once with the valve closed for 0.2-0.5 s three times (a watchdog trip) on top of 0-2 ticks.
 
-Usage: tools/study_delay.py [--quick] [--tune [--colony 20 --cycles 15 --seed 1]]
+Usage: studies/study_delay.py [--quick] [--tune [--colony 20 --cycles 15 --seed 1]]
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / 'bench' / 'results' / 'delay.json'
+OUT = ROOT / 'studies' / 'results' / 'delay.json'
 
 REFS = ('step_0.2', 'step_0.3', 'sine', 'multisine')
 DELAYS = (0, 1, 2)
@@ -48,8 +48,8 @@ DISTURBANCES = (0.0, 0.1)
 LIMITS = (0.01, 0.02, 0.05)
 DURATION = 20.0
 TV_REL, TV_ABS = 1.05, 1e-6
-#: the per-reference ABC gains of SMC and PID come from tools/study_backstepping_dt.py (delay 0, 10 mA)
-TUNED_FROM = ROOT / 'bench' / 'results' / 'backstepping_dt.json'
+#: the per-reference ABC gains of SMC and PID come from studies/study_backstepping_dt.py (delay 0, 10 mA)
+TUNED_FROM = ROOT / 'studies' / 'results' / 'backstepping_dt.json'
 
 
 def tuned_baselines() -> dict[str, dict[str, dict[str, float]]]:
@@ -145,7 +145,7 @@ def summary(rows: list[dict]) -> dict:
 def robust_objective(points, base: dict, duration: float):
     """X (m, len(DT_TUNED)) -> worst J/J_baseline over ``points`` + 10 x steady-state saturation share
     + 1 per point whose steady-state TV(u) exceeds the smoothness bound (batch over candidates)."""
-    from ehss_tuner.evaluators import gain_matrix
+    from ehss_tuner.episodes import gain_matrix
 
     def func(X: np.ndarray) -> np.ndarray:
         G = gain_matrix('backstepping_dt', DT_TUNED, X, DT_FIXED)
@@ -185,7 +185,8 @@ def tune_for_delay(delay: int, colony: int, cycles: int, seed: int, duration: fl
     """ABC of backstepping_dt on the 0.2 m step with d through the tuner's model evaluator, at a delay."""
     from ehss_controller import experiments
     from ehss_tuner.abc import ABC
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
 
     names = ('c2', 'c3', 'k_r')
     spec = EpisodeSpec(law='backstepping_dt', plant=experiments.plant('step_0.2'),
@@ -272,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--colony', type=int, default=20, help='ABC colony size of --tune')
     ap.add_argument('--cycles', type=int, default=15, help='ABC cycles of --tune')
     ap.add_argument('--seed', type=int, default=1, help='ABC seed')
-    ap.add_argument('--out', type=Path, default=OUT, help='result file (default bench/results/delay.json)')
+    ap.add_argument('--out', type=Path, default=OUT, help='result file (default studies/results/delay.json)')
     a = ap.parse_args(argv)
     run_ = Run('delay', a.out)
     dur = 5.0 if a.quick else DURATION

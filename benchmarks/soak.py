@@ -14,11 +14,11 @@ records, then for ``--duration`` seconds samples every ``--sample`` seconds:
   messages = steps missing in the recorded sequences (published by the plant/controller, never
   received) + received but not written.
 
-Prints a table and writes ``bench/results/soak.json``. Baselines are the ideal figures (1000 Hz,
+Prints a table and writes ``benchmarks/results/soak.json``. Baselines are the ideal figures (1000 Hz,
 0 drift, 0 growth, 0 drops); nothing here asserts: it reports.
 
-    tools/soak.py                  # 10 minutes
-    tools/soak.py --duration 120   # shorter
+    benchmarks/soak.py                  # 10 minutes
+    benchmarks/soak.py --duration 120   # shorter
 
 Needs the ehss environment (``. ./ehss-env.sh``). DDS discovery stays on localhost; the run reserves
 a ROS_DOMAIN_ID of its own (``--domain`` or an exported ROS_DOMAIN_ID overrides).
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
                          '(default auto: pair on 2+ CPUs)')
     ap.add_argument('--sample', type=float, default=5.0, help='RSS/CPU sampling period [s] (default 5)')
     ap.add_argument('--output', type=Path, default=None,
-                    help='JSON result file (default bench/results/soak.json)')
+                    help='JSON result file (default benchmarks/results/soak.json)')
     ap.add_argument('--bag', default='', help='keep the recorded bag at this folder (default: temporary)')
     ap.add_argument('--keep-bag', action='store_true', help='do not delete the temporary bag')
     ap.add_argument('--domain', type=int, default=None,

@@ -9,10 +9,10 @@
   integrating ``ehss_plant.model.derivative`` between the 1 kHz control ticks, the control law called
   from Python each tick; timed on the first ``--ivp-seconds`` of the episode and scaled per simulated
   second; its objective on that window is compared with the model's.
-Writes bench/results/tuner.json.
+Writes benchmarks/results/tuner.json.
 
-    tools/bench_tuner.py            # the whole paper run (~40-60 s) + baseline
-    tools/bench_tuner.py --quick    # 10 cycles
+    benchmarks/bench_tuner.py            # the whole paper run (~40-60 s) + baseline
+    benchmarks/bench_tuner.py --quick    # 10 cycles
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ from ehss_controller.reference import DEFAULT_REFERENCE, evaluate  # noqa: E402
 from ehss_lab import runtime  # noqa: E402
 from ehss_plant import model as pm  # noqa: E402
 from ehss_tuner.abc import ABC  # noqa: E402
-from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator, gain_matrix  # noqa: E402
+from ehss_tuner.episodes import EpisodeSpec, gain_matrix  # noqa: E402
+from ehss_tuner.evaluators import ModelEvaluator  # noqa: E402
 
 NAMES = ['lambda', 'gamma1']
 LOWER, UPPER = [9.0, 1e-10], [16.0, 1e-7]
@@ -97,7 +98,7 @@ def table2(n: int, cycles: int) -> int:
                   f'{res.x[1]:10.3g} {res.evaluations:6d} {m["rms_error"]:8.4g} '
                   f'{m["steady_state_error"]:8.4g} '
                   f'{m["saturation_fraction"]:6.3f} {m["tv_u_per_s"]:8.4g} {wall:6.1f}', flush=True)
-    out = ROOT / 'bench' / 'results' / 'tuner_table2.json'
+    out = ROOT / 'benchmarks' / 'results' / 'tuner_table2.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     date = time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())
     base = dict(zip(laws.gain_names('backstepping'), laws.gain_vector('backstepping').tolist(), strict=True))
@@ -111,7 +112,7 @@ def machine_limit(gains_row: np.ndarray, plant, *, ticks_per_s: float, ticks_per
                   phase_ticks_per_s: float) -> dict:
     """Per-tick arithmetic (counted replica), the machine's FMA peak (scalar / SIMD ymm / SIMD zmm, 1 core
     and all cores) and what the evaluator reaches, as GFLOP/s and as a fraction of each peak."""
-    sys.path.insert(0, str(ROOT / 'tools'))
+    sys.path.insert(0, str(ROOT / 'benchmarks'))
     import flops_peak
 
     from ehss_tuner import flops
@@ -158,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--repeats', type=int, default=3, help='repeats of the per-phase timing')
     ap.add_argument('--table2', type=int, default=0, metavar='N',
                     help="instead: repeat the paper's run for seeds 1..N (canonical phi and the paper's phi) "
-                         'like its Table 2, write bench/results/tuner_table2.json')
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'tuner.json'))
+                         'like its Table 2, write benchmarks/results/tuner_table2.json')
+    ap.add_argument('--out', default=str(ROOT / 'benchmarks' / 'results' / 'tuner.json'))
     args = ap.parse_args(argv)
     if args.table2:
         return table2(args.table2, args.cycles or 100)

@@ -20,7 +20,7 @@ previous kernel), 16, 64 and 128 sub-steps per tick, and the kernel at tolerance
 
 Targets (docs/plant.md): |dx3| <= 1e-6 m and |dx1| <= 1e-5 Pd in every case; |x1| <= Pd at every tick.
 
-Usage: tools/study_plant_envelope.py [--quick] [--jobs 2] [--out bench/results/plant_envelope.json]
+Usage: studies/study_plant_envelope.py [--quick] [--jobs 2] [--out studies/results/plant_envelope.json]
 [--docs [docs/plant.md]] [--docs-only] (--docs: rewrite the marked "Envelope validation" block of the doc from
 the result; --docs-only: from the existing result file, without running)
 (~40 min on the loaded 2-vCPU VM with 2 jobs: Radau needs up to 0.3 s per bang-bang tick; --quick: 0.2 s
@@ -30,14 +30,12 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tools'))
 
 TARGET_X3 = 1e-6     # m
 TARGET_X1 = 1e-5     # of Pd
@@ -65,11 +63,10 @@ def _open_loop_cases(n: int, rated: float, pd: float) -> dict:
 
 
 def _bsc_cases(duration: float) -> dict:
-    from bench_plant import paper_optimum
-
     from ehss_controller import laws
     from ehss_controller.closed_loop import paper_step_plant, simulate
     from ehss_controller.reference import PAPER_REFERENCES
+    from ehss_lab.bench import paper_optimum
 
     plant = paper_step_plant()
     law, gains = paper_optimum()
@@ -129,8 +126,7 @@ def _err(X: np.ndarray, Xr: np.ndarray, pd: float) -> tuple:
 
 def _schemes(params, x0: np.ndarray, U: np.ndarray, Xr: np.ndarray) -> dict:
     """Errors and right-hand sides per tick of RK4 with n sub-steps and of the kernel at other tolerances."""
-    from bench_plant import rk4_run
-
+    from ehss_lab.plant_rk4 import rk4_states as rk4_run
     from ehss_plant import model as m
     out = {}
     for n in (3, 16, 64, 128):
@@ -148,8 +144,7 @@ def _schemes(params, x0: np.ndarray, U: np.ndarray, Xr: np.ndarray) -> dict:
 
 def _one(job: tuple) -> dict:
     name, plant_kw, x0, U = job
-    from bench_plant import rk4_run
-
+    from ehss_lab.plant_rk4 import rk4_states as rk4_run
     from ehss_plant import model as m
     from ehss_plant.model import PlantParams
     params = PlantParams(**plant_kw)
@@ -185,8 +180,7 @@ def _one(job: tuple) -> dict:
 
 
 def _payload(duration: float, rows: list[dict], summary: dict | None) -> dict:
-    from bench_plant import paper_optimum
-
+    from ehss_lab.bench import paper_optimum
     from ehss_plant.model import PlantParams
     base = PlantParams()
     law, gains = paper_optimum()
@@ -255,7 +249,7 @@ def render_docs(data: dict) -> str:
             'rejected / tick | RK4×3 max \\|Δx3\\| [m] | targets |\n|---|---|---|---|---|---|---|---|')
     return '\n'.join([
         DOC_BEGIN,
-        f"`tools/study_plant_envelope.py` → `bench/results/plant_envelope.json` ({data['date']}; "
+        f"`studies/study_plant_envelope.py` → `studies/results/plant_envelope.json` ({data['date']}; "
         f"{mach['cpus']} vCPU {mach['cpu']}, load average {load[0]:.1f} at the start and {load[1]:.1f} "
         f"at the end; {data.get('elapsed_s', 0):.0f} s). Each case {data['duration_s']:g} s at 1 kHz against "
         f"{data['reference']}; the backstepping cases run `{data.get('bsc_law', 'backstepping')}` at λ = "
@@ -284,7 +278,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='0.2 s per case instead of 2 s')
     ap.add_argument('--jobs', type=int, default=2, help='parallel reference integrations (default 2)')
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'plant_envelope.json'))
+    ap.add_argument('--out', default=str(ROOT / 'studies' / 'results' / 'plant_envelope.json'))
     ap.add_argument('--docs', nargs='?', const=str(ROOT / 'docs' / 'plant.md'), default=None,
                     help='write the "Envelope validation" block of this doc (default docs/plant.md) '
                          'from the result')

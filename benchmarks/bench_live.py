@@ -13,9 +13,9 @@ Per run, over a window after a warm-up, from the plant's own cumulative ``/diagn
 the on-time fraction ``(ticks - missing) / ticks``, late and missing commands; and the CPU of every
 process (psutil). The figure is the on-time fraction with a viewer, next to the baseline's.
 
-    tools/bench_live.py            # 3 repeats x 3 configurations, 12 s windows
-    tools/bench_live.py --quick    # 1 repeat, 5 s windows
-Writes bench/results/live.json.
+    benchmarks/bench_live.py            # 3 repeats x 3 configurations, 12 s windows
+    benchmarks/bench_live.py --quick    # 1 repeat, 5 s windows
+Writes benchmarks/results/live.json.
 """
 
 from __future__ import annotations
@@ -212,7 +212,7 @@ def main() -> int:
         ratio = figures[c]['ratio'] if c in figures else 1.0
         print(f'{c:>8} | {100 * med[c]["on_time_fraction"]:9.2f} {ratio:6.3f} | {med[c]["late"]:6.0f} '
               f'{med[c]["missing"]:7.0f} | {cpu}')
-    out = ROOT / 'bench' / 'results' / 'live.json'
+    out = ROOT / 'benchmarks' / 'results' / 'live.json'
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         'name': 'live', 'figure': 'realtime on-time fraction with the live bridge (idle / with a viewer '

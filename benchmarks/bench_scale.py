@@ -20,10 +20,10 @@ count it reports):
   the evaluator's own process (``hil_rig: in_process``), target >= 20,000 lockstep steps/s.
 - ``--skip dask`` keeps the previous result's Dask figures (marked with their run's date).
 
-    tools/bench_scale.py            # ~3 min on the 2-vCPU VM
-    tools/bench_scale.py --quick    # 1 repeat, smaller
+    benchmarks/bench_scale.py            # ~3 min on the 2-vCPU VM
+    benchmarks/bench_scale.py --quick    # 1 repeat, smaller
 
-Writes bench/results/scale.json.
+Writes benchmarks/results/scale.json.
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def _tune(dask, cycles: int) -> tuple[float, float, object]:
     """(wall s, CPU s of this process, result) of the model tune, in-process (dask None) or on Dask."""
     from ehss_controller.closed_loop import paper_step_plant
     from ehss_tuner.abc import ABC
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
     ev = ModelEvaluator(NAMES, EpisodeSpec(plant=paper_step_plant(), duration=20.0, seed=0), dask=dask)
     ev(np.array([[13.5585, 1e-10]]))  # JIT / cache load and (Dask) the job's first trip, not timed
     opt = ABC(LOWER, UPPER, seed=1, colony_size=50, max_cycles=cycles, log_scale=[False, True])
@@ -128,7 +129,7 @@ def _cpu_s(pids: list[int]) -> float:
 
 def _hil_batch(context, spaces: list[str], X: np.ndarray, duration: float, pids: list[int],
                in_process: bool = False) -> dict:
-    from ehss_tuner.evaluators import EpisodeSpec
+    from ehss_tuner.episodes import EpisodeSpec
     from ehss_tuner.hil import HilEvaluator
     ev = HilEvaluator(NAMES, EpisodeSpec(duration=duration, seed=0), rigs=spaces, context=context,
                       timeout=20.0, in_process=in_process)
@@ -153,8 +154,8 @@ def _hil_batch(context, spaces: list[str], X: np.ndarray, duration: float, pids:
 
 
 def _ping(duration: float) -> float:
-    import bench_plant
-    return max(bench_plant.run_raw_pingpong(duration, style).get('rate_hz', float('nan'))
+    import plant_node_cost
+    return max(plant_node_cost.run_raw_pingpong(duration, style).get('rate_hz', float('nan'))
                for style in ('executor', 'waitset'))
 
 
@@ -276,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--episodes', type=int, default=None, help='HIL episodes per batch (default 8)')
     ap.add_argument('--duration', type=float, default=2.0, help='HIL episode length [s]')
     ap.add_argument('--skip', choices=('dask', 'rigs'), action='append', default=[], help='leave a part out')
-    ap.add_argument('--out', default=str(ROOT / 'bench' / 'results' / 'scale.json'))
+    ap.add_argument('--out', default=str(ROOT / 'benchmarks' / 'results' / 'scale.json'))
     args = ap.parse_args(argv)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # SIGTERM: stop the started processes too
     runtime.apply_containment()
