@@ -130,7 +130,8 @@ def test_adaptive_estimates_bounded_with_contact_load_drift_and_disturbance(ref,
 def _abc_tune(law: str, ref: str, seed: int = 3) -> float:
     """Best objective of a small ABC run (colony 8, 3 cycles = 31 episodes) over GAIN_TABLE tune ranges."""
     from ehss_tuner.abc import ABC
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
     names = [g.name for g in laws.GAIN_TABLE[law] if g.tune is not None]
     lo = [g.tune[0] for g in laws.GAIN_TABLE[law] if g.tune is not None]
     hi = [g.tune[1] for g in laws.GAIN_TABLE[law] if g.tune is not None]
@@ -155,7 +156,7 @@ def test_objective_within_2x_of_best_smc_and_pid(ref):
 def test_command_delay_stays_off_the_limit(delay, limit):
     """What a realtime run adds: the command answering state k applied at tick k + delay. The shipped gains
     stay smooth, off the limit and within 2x of the SMC (shipped defaults) at 0-2 ticks and 10/50 mA
-    (tools/study_delay.py covers the full grid against tuned SMC/PID too)."""
+    (studies/study_delay.py covers the full grid against tuned SMC/PID too)."""
     plant = paper_step_plant()
     kw = dict(duration=20.0, command_delay_ticks=delay, current_limit=limit)
     tr = simulate('backstepping_dt', shipped(), plant, 'step:0.2', **kw)
@@ -313,7 +314,8 @@ def test_model_evaluator_tunes_at_a_command_delay():
     the delay exactly as the closed-loop simulator does, and differently from no delay (ABC tunes for it)."""
     from ehss_controller import experiments
     from ehss_controller.objective import score_traces as score
-    from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
 
     def spec(delay: int) -> EpisodeSpec:
         return EpisodeSpec(law='backstepping_dt', plant=experiments.plant('step_0.2'),

@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 
 from ehss_tuner.abc import ABC
-from ehss_tuner.evaluators import EpisodeError, EpisodeSpec, ModelEvaluator, ModelJob
+from ehss_tuner.episodes import EpisodeError, EpisodeSpec, ModelJob
+from ehss_tuner.evaluators import ModelEvaluator
 from rosutil import ManagedProcess, ros_env
 
 NAMES = ['lambda', 'gamma1']

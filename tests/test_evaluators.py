@@ -8,7 +8,8 @@ import pytest
 from ehss_controller.closed_loop import paper_step_plant, simulate
 from ehss_controller.objective import metrics, objective
 from ehss_tuner.abc import ABC
-from ehss_tuner.evaluators import EpisodeSpec, ModelEvaluator, gain_matrix, reference_text, validate_gains
+from ehss_tuner.episodes import EpisodeSpec, gain_matrix, validate_gains
+from ehss_tuner.evaluators import ModelEvaluator, reference_text
 
 
 @pytest.fixture(scope='module', autouse=True)

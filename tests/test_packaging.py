@@ -116,6 +116,105 @@ def test_the_lab_packages_form_no_dependency_cycle() -> None:
         visit(p, [])
 
 
+def _module_name(f: Path) -> str:
+    """Dotted name of a package source file (``ros2_ws/src/<pkg>/<pkg>/a/b.py`` -> ``<pkg>.a.b``)."""
+    parts = list(f.relative_to(SRC).parts[1:])
+    parts[-1] = parts[-1][:-3]
+    return '.'.join(parts[:-1] if parts[-1] == '__init__' else parts)
+
+
+def _module_files() -> dict[str, Path]:
+    return {_module_name(f): f for p in PYTHON_PACKAGES for f in sorted((SRC / p / p).rglob('*.py'))}
+
+
+def import_graph(files: dict[str, Path] | None = None,
+                 read=lambda f: f.read_text()) -> dict[str, set[str]]:
+    """Module -> the lab modules it imports, over every ``ehss_*`` module of the packages: every import
+    statement counts, at module level or inside a function (a lazy import defers a circle, it does not
+    remove it); ``from a import b`` is an edge to ``a.b`` when that is a module, else to ``a``."""
+    files = _module_files() if files is None else files
+    mods = set(files)
+    graph: dict[str, set[str]] = {}
+    for name, f in files.items():
+        is_pkg = f.name == '__init__.py'
+        here = name.split('.') if is_pkg else name.split('.')[:-1]
+        out: set[str] = set()
+        for n in ast.walk(ast.parse(read(f), str(f))):
+            if isinstance(n, ast.Import):
+                targets = [a.name for a in n.names]
+            elif isinstance(n, ast.ImportFrom):
+                base = '.'.join(here[:len(here) - n.level + 1] + ([n.module] if n.module else [])) \
+                    if n.level else (n.module or '')
+                targets = [f'{base}.{a.name}' if f'{base}.{a.name}' in mods else base for a in n.names]
+            else:
+                continue
+            for t in targets:
+                while t and t not in mods:  # import a.b.c of a non-module attribute -> a.b
+                    t = t.rpartition('.')[0]
+                if t and t != name:
+                    out.add(t)
+        graph[name] = out
+    return graph
+
+
+def _way_round(graph: dict[str, set[str]], start: str) -> list[str] | None:
+    """A shortest import path ``start -> ... -> start`` (breadth first), or None."""
+    prev: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for v in frontier:
+            for w in sorted(graph.get(v, ())):
+                if w == start:
+                    path = [v]
+                    while path[-1] != start:
+                        path.append(prev[path[-1]])
+                    return [*reversed(path), start]
+                if w not in prev:
+                    prev[w] = v
+                    nxt.append(w)
+        frontier = nxt
+    return None
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``, each once: a shortest path ``a -> b -> ... -> a``."""
+    circles, seen = [], set()
+    for v in sorted(graph):
+        path = _way_round(graph, v)
+        if path and frozenset(path) not in seen:
+            seen.add(frozenset(path))
+            circles.append(path)
+    return circles
+
+
+def test_no_import_circle_between_or_inside_the_packages() -> None:
+    """The module import graph of every lab package (imports inside functions included) has no circle,
+    within a package or across packages: each pair of modules imports one way."""
+    circles = import_circles(import_graph())
+    assert circles == [], 'import circles: ' + '; '.join(' -> '.join(c) for c in circles)
+
+
+def test_the_import_graph_sees_lazy_imports_and_finds_circles(tmp_path: Path) -> None:
+    """The graph holds the function-level imports (``ModelEvaluator`` opens its Dask pool lazily), and a
+    circle through a lazy import, relative or absolute, is found."""
+    graph = import_graph()
+    assert 'ehss_tuner.dask_pool' in graph['ehss_tuner.evaluators']
+    assert 'ehss_tuner.inprocess' in graph['ehss_tuner.hil']
+    assert 'ehss_plant.model' in graph['ehss_plant.scenario']
+    pkg = tmp_path / 'ehss_x' / 'ehss_x'
+    pkg.mkdir(parents=True)
+    (pkg / '__init__.py').write_text('')
+    (pkg / 'a.py').write_text('from .b import f\n')
+    (pkg / 'b.py').write_text('def f():\n    from ehss_x import a\n    return a\n')
+    (pkg / 'c.py').write_text('import ehss_x.a\n')
+    files = {'ehss_x': pkg / '__init__.py', **{f'ehss_x.{m}': pkg / f'{m}.py' for m in 'abc'}}
+    graph = import_graph(files)
+    assert graph == {'ehss_x': set(), 'ehss_x.a': {'ehss_x.b'}, 'ehss_x.b': {'ehss_x.a'},
+                     'ehss_x.c': {'ehss_x.a'}}
+    assert import_circles(graph) == [['ehss_x.a', 'ehss_x.b', 'ehss_x.a']]
+
+
 @pytest.mark.parametrize('pkg', PYTHON_PACKAGES)
 def test_each_python_package_has_tests_that_colcon_runs_with_pytest(pkg: str) -> None:
     tests = sorted((SRC / pkg / 'test').glob('test_*.py'))
@@ -168,7 +267,7 @@ def test_c901_ignores_name_exactly_the_files_still_over_the_limit() -> None:
     over = {ln.split(':')[0] for ln in out.stdout.splitlines() if ' C901 ' in ln}
     assert listed == over, f'remove {sorted(listed - over)}; over the limit: {sorted(over - listed)}'
     assert not [f for f in listed if f.startswith('ros2_ws/src/ehss_lab/') or f in (
-        'tools/soak.py', 'tools/reproduce.py') or f.startswith('tools/ehss_cli/')]
+        'benchmarks/soak.py',) or f.startswith('tools/ehss_cli/')]
 
 
 def _pins(*files: str) -> dict[str, str]:

@@ -157,7 +157,7 @@ def test_in_process_rig_takes_the_spec_plant_scores_refusals_inf_and_checks_the_
     import numpy as np
 
     from ehss_controller.experiments import paper_step_plant
-    from ehss_tuner.evaluators import EpisodeError, EpisodeSpec
+    from ehss_tuner.episodes import EpisodeError, EpisodeSpec
     from ehss_tuner.hil import HilEvaluator
     context, _ = ros_context
     plant = paper_step_plant(dist_amplitude=0.05, seed=7)

@@ -28,7 +28,7 @@ API (stable; extend, never rename):
   ``valve_drop(x1, direction, Pd)``, ``valve_root_floored(x1, direction, Pd)``.
 - ``d_rand`` is the random-disturbance sample [m/s] held over the tick (0 when the disturbance profile is
   not ``random``); draw it and the sensor noise with ``ehss_plant.scenario.draw_streams``.
-- ``simulate_open_loop(u, duration, params, seed)`` convenience for tests and studies.
+- ``ehss_plant.scenario.simulate_open_loop(u, duration, params, seed)``: convenience for tests and studies.
 
 Model (time t [s]; xi1 = x3, xi2 = x2, xi3 = x1, eq. 2.2; i = valve current)::
 
@@ -58,7 +58,6 @@ docs/plant.md gives the measurements behind these choices.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 
 import numba
@@ -735,28 +734,3 @@ def observe(t: float, x: np.ndarray, p: np.ndarray, noise_row: np.ndarray, d_ran
     acc = acceleration(t, x, p)
     return (pos, vel, prs, acc, disturbance(t, p, d_rand), _beta(t, x[0], x[1], x[2], p),
             _damping(t, x[1], p), bulk_modulus(t, p))
-
-
-# ----------------------------------------------------------------------------------------------
-# Python conveniences
-# ----------------------------------------------------------------------------------------------
-def simulate_open_loop(u: Callable[[float], float] | np.ndarray, duration: float,
-                       params: PlantParams | None = None, seed: int | None = None,
-                       x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Open-loop run for ``duration`` [s]; ``u`` is a function of t [s] (sampled at tick starts) or an
-    array of per-tick commands [A]. Returns (t (n+1,), X (n+1, 4))."""
-    from .scenario import draw_streams
-
-    params = params or PlantParams()
-    p = params.pack()
-    n = int(round(duration / params.dt))
-    t = np.arange(n + 1) * params.dt
-    if callable(u):
-        U = np.array([float(u(tk)) for tk in t[:-1]], dtype=np.float64)
-    else:
-        U = np.asarray(u, dtype=np.float64)
-        if U.shape != (n,):
-            raise ValueError(f'u must have {n} entries, got shape {U.shape}')
-    streams = draw_streams(params, n, params.seed if seed is None else seed)
-    x0 = params.initial_state() if x0 is None else np.asarray(x0, dtype=np.float64)
-    return t, run_ticks(x0, U, 0.0, p, streams.d_rand)

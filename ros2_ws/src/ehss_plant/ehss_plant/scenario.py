@@ -18,11 +18,12 @@ change the other. Same seed -> identical arrays.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from .model import PlantParams
+from .model import PlantParams, run_ticks
 
 BLOCK = 4096
 _STREAM_DIST = 1
@@ -125,3 +126,26 @@ class StreamCursor:
         """Standard normal noise draws (3,) for sample k."""
         i = self._ensure(k)
         return self._cache.noise[i]
+
+
+# ----------------------------------------------------------------------------------------------
+# Python conveniences
+# ----------------------------------------------------------------------------------------------
+def simulate_open_loop(u: Callable[[float], float] | np.ndarray, duration: float,
+                       params: PlantParams | None = None, seed: int | None = None,
+                       x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Open-loop run for ``duration`` [s]; ``u`` is a function of t [s] (sampled at tick starts) or an
+    array of per-tick commands [A]. Returns (t (n+1,), X (n+1, 4))."""
+    params = params or PlantParams()
+    p = params.pack()
+    n = int(round(duration / params.dt))
+    t = np.arange(n + 1) * params.dt
+    if callable(u):
+        U = np.array([float(u(tk)) for tk in t[:-1]], dtype=np.float64)
+    else:
+        U = np.asarray(u, dtype=np.float64)
+        if U.shape != (n,):
+            raise ValueError(f'u must have {n} entries, got shape {U.shape}')
+    streams = draw_streams(params, n, params.seed if seed is None else seed)
+    x0 = params.initial_state() if x0 is None else np.asarray(x0, dtype=np.float64)
+    return t, run_ticks(x0, U, 0.0, p, streams.d_rand)

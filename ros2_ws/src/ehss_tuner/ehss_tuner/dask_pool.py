@@ -11,7 +11,7 @@
   logged.  With no worker left for ``no_worker_timeout`` seconds the unfinished chunks are scored
   in-process (said in the log), so the tune still completes with the same result.
 - ``cancel()`` is checked every ``poll`` seconds while a batch runs; the batch's tasks are then cancelled
-  on the cluster and :class:`~ehss_tuner.evaluators.Cancelled` is raised.
+  on the cluster and :class:`~ehss_tuner.episodes.Cancelled` is raised.
 
 Workers must be able to import ``ehss_tuner`` and its dependencies (the same overlay and venv as here,
 e.g. ``PYTHONPATH`` of ``ehss-env.sh``).
@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .evaluators import Cancelled, EpisodeError, ModelJob, merge, score_chunk_single_thread, split_rows
+from .episodes import Cancelled, EpisodeError, ModelJob, merge, score_chunk_single_thread, split_rows
 
 __all__ = ['DaskPool']
 

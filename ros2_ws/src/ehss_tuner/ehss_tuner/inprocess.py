@@ -23,8 +23,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from rclpy.parameter import Parameter
 
-from .evaluators import Cancelled, EpisodeError, EpisodeSpec
-from .hil import EpisodePlan, RigError, RigProgress, normalise_namespace, open_episode_bag
+from .episodes import Cancelled, EpisodeError, EpisodeSpec
+from .rigs import EpisodePlan, RigError, RigProgress, normalise_namespace, open_episode_bag
 
 __all__ = ['InProcessRig', 'DEFAULT_NAMESPACE']
 

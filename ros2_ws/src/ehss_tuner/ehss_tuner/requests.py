@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .abc import ABC
-from .evaluators import reference_text, validate_gains
+from .episodes import validate_gains
+from .evaluators import reference_text
 
 __all__ = ['Refused', 'Unsupported', 'NotFound', 'BadValue', 'Limits', 'EpisodePlan', 'TunePlan',
            'episode_plan', 'tune_plan', 'parse_rigs', 'MAX_COLONY', 'MAX_CYCLES', 'MAX_RIGS', 'MAX_SEED']

@@ -38,7 +38,8 @@ from ehss_msgs.action import Tune
 from ehss_msgs.msg import Result
 from ehss_msgs.srv import RunEpisode
 
-from .evaluators import Cancelled, EpisodeError, EpisodeSpec, ModelEvaluator, metric_lists, validate_gains
+from .episodes import Cancelled, EpisodeError, EpisodeSpec, validate_gains
+from .evaluators import ModelEvaluator, metric_lists
 from .hil import HilEvaluator, Rig
 from .param_specs import TABLE, split_rigs
 from .requests import Limits, NotFound, Refused, TunePlan, Unsupported, episode_plan, parse_rigs, tune_plan
