@@ -6,7 +6,7 @@
   <description>ABC optimiser, objective, model and HIL evaluators and the tuner node.</description>
   <maintainer email="dev@ehss-hil.invalid">ehss-hil developers</maintainer>
   <license>Apache-2.0</license>
-  <!-- every import of ehss_tuner (tests/test_tuner_requests.py checks the list against the code) -->
+  <!-- every import of ehss_tuner (ros2_ws/src/ehss_tuner/test/test_tuner_requests.py checks the list against the code) -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
@@ -21,6 +21,7 @@
   <!-- the model evaluator on a Dask cluster (parameter dask_address, the tune CLI option dask) -->
   <exec_depend>python3-distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-yaml</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

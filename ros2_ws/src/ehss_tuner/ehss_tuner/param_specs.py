@@ -1,7 +1,7 @@
 """The tuner node's parameters: one ``Spec`` table (pure; declared by ``ehss_common.parameters``).
 
 ``config/tuner.yaml`` is ``TABLE.yaml('ehss_tuner')`` and the table in docs/tuner.md is
-``TABLE.markdown()`` (tests/test_tuner_requests.py checks both are up to date).
+``TABLE.markdown()`` (ros2_ws/src/ehss_tuner/test/test_tuner_requests.py checks both are up to date).
 """
 
 from __future__ import annotations

@@ -227,7 +227,7 @@ def test_shipped_params_files_match_the_gain_table():
 
     from ehss_controller import gain_files
 
-    cfg = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'ehss_controller' / 'config'
+    cfg = Path(__file__).resolve().parents[1] / 'config'
     for name in ('controller', *gain_files.SHIPPED):
         text = (cfg / f'{name}.yaml').read_text()
         assert text == gain_files.render(name), \

@@ -181,7 +181,7 @@ def test_refusals_are_value_errors_with_classes_for_result_codes():
 
 
 # ------------------------------------------------------------------ the package: parameters, imports
-PKG = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'ehss_tuner'
+PKG = Path(__file__).resolve().parents[1]
 #: import name -> package.xml key (rosdep / Debian name); the standard library needs none
 KEYS = {'numpy': 'python3-numpy', 'numba': 'python3-numba', 'distributed': 'python3-distributed'}
 

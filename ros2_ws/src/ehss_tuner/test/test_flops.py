@@ -1,4 +1,5 @@
-"""Counted replica of the kernels (ehss_tuner.flops) and the FMA peak kernels (tools/flops_peak.py).
+"""Counted replica of the kernels (ehss_tuner.flops); the FMA peak kernels of the benchmark are tested in
+tests/test_flops_peak.py.
 
 The replica must compute what the jitted kernels compute (same operations, same order): its measured
 positions equal the closed-loop kernel's, its integrator attempts equal ``run_ticks_stats``'s; its counts
@@ -8,8 +9,6 @@ are checked on expressions with a known number of operations. No timing.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -67,22 +66,3 @@ def test_replica_runs_the_closed_loop_kernels_and_counts_a_tick():
     w = flops.tick_work('backstepping', g, plant, duration=0.2, ticks=20)
     assert w['flops_per_tick'] == pytest.approx(w['law_flops'] + w['plant_flops_fixed']
                                                 + w['plant_flops_per_attempt'] * w['attempts_per_tick'])
-
-
-def test_peak_kernels_compute_their_recurrences():
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
-    import flops_peak
-    a, b, n = 1e-3, 0.5, 7
-    xs = [a + i for i in range(10)]
-    for _ in range(n):
-        xs = [x * b + a for x in xs]
-    assert flops_peak.fma_scalar(n, a, b) == pytest.approx(sum(xs), rel=1e-14)
-    acc = np.ones(flops_peak.WIDTH)
-    x = 1.0
-    for _ in range(n * flops_peak.DEPTH):
-        x = x * b + a
-    assert flops_peak.fma_simd(n, acc, a, b) == pytest.approx(flops_peak.WIDTH * x, rel=1e-14)
-    assert flops_peak.fma_simd_cores(n, np.ones((2, flops_peak.WIDTH)), a, b) == pytest.approx(
-        2 * flops_peak.WIDTH * x, rel=1e-14)
-    kinds = flops_peak._fma_kinds(flops_peak.fma_simd)
-    assert kinds['ymm'] + kinds['zmm'] + kinds['xmm'] > 0  # the SIMD kernel really is packed

@@ -1,7 +1,7 @@
 """The default ``backstepping`` law (the paper's design re-derived so that it adapts) on the pure model.
 
 Figures asserted here are the ones documented in docs/controllers.md ("Adaptive backstepping"), measured
-with tools/study_adaptation.py and tools/study_delay.py (1 kHz ZOH, 20 s, 10 mA, controller nominal
+with studies/study_adaptation.py and studies/study_delay.py (1 kHz ZOH, 20 s, 10 mA, controller nominal
 model = Table 1): the estimates converge to the true d and dkl, adaptation on beats adaptation off, the
 default law settles below 1 mm off the current limit with 0-2 ticks of command delay, and the paper's
 own adaptation is inert.
