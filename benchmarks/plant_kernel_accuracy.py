@@ -28,7 +28,7 @@ def _error_components(m, t, tr, h, y, k1, i0, ul, c, p) -> np.ndarray:
     ks = [np.asarray(k1)]
     for row, ci in zip(a, cs, strict=True):
         yi = y + h * sum(aij * kj for aij, kj in zip(row, ks, strict=True))
-        ks.append(np.asarray(m._f(t, tr + ci * h, yi[0], yi[1], yi[2], i0, ul, c, p, 0.0)))
+        ks.append(np.asarray(m._f(t, tr + ci * h, yi[0], yi[1], yi[2], i0, ul, c, 0.0)))
     e = (m._E1, 0.0, m._E3, m._E4, m._E5, m._E6, m._E7)
     err = np.abs(h * sum(ei * ki for ei, ki in zip(e, ks, strict=True)))
     tol = p[m.P_TOL]
@@ -46,17 +46,20 @@ def step_profile(plant, U: np.ndarray) -> dict:
     dt, pc = p[m.P_DT], p[m.P_RELIEF_PC]
     rows = []
     y = plant.initial_state()[:3].astype(float)
+    h_carry = 0.0
     for k, u in enumerate(U):
         ul = m.limit_current(float(u), p)
-        t, tr, h, first = k * dt, 0.0, dt, True
-        k1 = m._f(t, 0.0, y[0], y[1], y[2], ul, ul, c, p, 0.0)
+        t, tr, first = k * dt, 0.0, True
+        h = m._first_step(h_carry, dt)   # the step-size carry-over, as in the kernel
+        k1 = m._f(t, 0.0, y[0], y[1], y[2], ul, ul, c, 0.0)
         while tr < dt:
             last = h >= (dt - tr) * (1.0 - 1e-12)
+            wanted = h
             h = dt - tr if last else h
-            z1, z2, z3, q1, q2, q3, err = m._dp5_step(t, tr, h, y[0], y[1], y[2], *k1, ul, ul, c, p, 0.0)
+            z1, z2, z3, q1, q2, q3, err = m._dp5_step(t, tr, h, y[0], y[1], y[2], *k1, ul, ul, c, 0.0)
             e = 1.0
-            lam = (m._rhs_c(t + tr, y[0] + e, y[1], y[2], ul, c, p, 0.0)[0]
-                   - m._rhs_c(t + tr, y[0] - e, y[1], y[2], ul, c, p, 0.0)[0]) / (2 * e)
+            lam = (m._rhs_c(t + tr, y[0] + e, y[1], y[2], ul, c, 0.0)[0]
+                   - m._rhs_c(t + tr, y[0] - e, y[1], y[2], ul, c, 0.0)[0]) / (2 * e)
             dom = int(np.argmax(_error_components(m, t, tr, h, y, k1, ul, ul, c, p)))
             crack = (abs(y[0]) - pc) * (abs(z1) - pc) < 0.0
             rows.append((h, abs(lam) * h, dom, err <= 1.0, crack, first))
@@ -65,6 +68,7 @@ def step_profile(plant, U: np.ndarray) -> dict:
                 tr = dt if last else tr + h
                 y, k1 = np.array([z1, z2, z3]), (q1, q2, q3)
                 h *= m._step_factor(err)
+                h_carry = max(h, wanted)
             else:
                 h *= min(m._step_factor(err), 0.9)
     r = np.array(rows, dtype=float)

@@ -47,6 +47,7 @@ def run_batch_soa(law, G, C0, nominal, p, x0, ref, D, noise, dt, pos_t, U_t, blo
         X = np.empty((4, w))
         alive = np.ones(w, dtype=np.bool_)
         CS = C0[lo:hi].copy()
+        H = np.zeros(w)   # carried integrator steps
         for j in range(w):
             X[0, j], X[1, j], X[2, j], X[3, j] = x0[0], x0[1], x0[2], x0[3]
         meas = np.empty(3)
@@ -64,8 +65,8 @@ def run_batch_soa(law, G, C0, nominal, p, x0, ref, D, noise, dt, pos_t, U_t, blo
                 pos_t[k, m] = meas[0]
                 U_t[k, m] = u
                 if k + 1 < n1:
-                    y1, y2, y3, y4, _, _, _ = pm._advance(X[0, j], X[1, j], X[2, j], X[3, j], u, k * dt, dt,
-                                                          p, D[m, k % nd])
+                    y1, y2, y3, y4, _, _, _, H[j] = pm._advance(X[0, j], X[1, j], X[2, j], X[3, j], u, k * dt,
+                                                                dt, p, D[m, k % nd], H[j])
                     X[0, j], X[1, j], X[2, j], X[3, j] = y1, y2, y3, y4
                     if not (math.isfinite(y1) and math.isfinite(y2) and math.isfinite(y3)
                             and abs(y3) <= DIVERGENCE_POSITION):

@@ -240,7 +240,7 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from ehss_msgs.msg import ControllerState, PlantState, ValveCommand
-    from ehss_plant.model import measure, plant_tick
+    from ehss_plant.model import measure, plant_tick_carry
     from rosutil import call_service, spin_until, start_executable, wait_for_match
 
     context, executor = ros_context
@@ -264,10 +264,11 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
         plant = paper_step_plant()
         p = plant.pack()
         x = plant.initial_state()
+        h = 0.0   # the integrator step carried from tick to tick (as in the plant node)
         xs, us = [], []
 
         def lockstep(k: int) -> None:
-            nonlocal x
+            nonlocal x, h
             pos, vel, prs = measure(x, np.zeros(3), p)
             msg = PlantState()
             msg.step, msg.time = k, k * plant.dt
@@ -277,7 +278,7 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
             assert spin_until(executor, lambda: k in cmds, 10.0), f'no command for step {k}\n{proc.output()}'
             xs.append(x.copy())
             us.append(cmds[k])
-            x = plant_tick(x, cmds[k], k * plant.dt, p, 0.0)
+            x, h = plant_tick_carry(x, cmds[k], k * plant.dt, p, 0.0, h)
 
         def set_controller(name: str) -> bool:
             pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=name)

@@ -50,7 +50,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
     from ehss_controller import laws
     from ehss_controller.closed_loop import paper_step_plant, simulate
     from ehss_msgs.msg import ControllerState, PlantState, ValveCommand
-    from ehss_plant.model import measure, plant_tick
+    from ehss_plant.model import measure, plant_tick_carry
 
     context, executor = ros_context
 
@@ -83,11 +83,12 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
         p = plant.pack()
         dt = plant.dt
         x = plant.initial_state()
+        h = 0.0   # the integrator step carried from tick to tick (as in the plant node)
         xs, us = [], []
         noise = np.zeros(3)
 
         def lockstep(k: int) -> float:
-            nonlocal x
+            nonlocal x, h
             pos, vel, prs = measure(x, noise, p)
             msg = PlantState()
             msg.step = k
@@ -107,7 +108,7 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
             u = cmds[k]
             xs.append(x.copy())
             us.append(u)
-            x = plant_tick(x, u, k * dt, p, 0.0)
+            x, h = plant_tick_carry(x, u, k * dt, p, 0.0, h)
             return u
 
         def set_params(**values) -> list:

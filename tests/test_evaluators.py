@@ -69,6 +69,27 @@ def test_abc_over_model_evaluator_improves_on_the_start_and_respects_budget():
     assert 9.0 <= r.x[0] <= 16.0 and 1e-10 <= r.x[1] <= 1e-7
 
 
+@pytest.mark.parametrize('law,names,lower,upper,logs,reference,seed', [
+    ('backstepping_paper', ['lambda', 'gamma1'], [9.0, 1e-10], [16.0, 1e-7], [False, True], '', 5),
+    ('smc', ['K', 'lambda'], [1.0, 20.0], [100.0, 120.0], [True, False], 'sine:0.05,2.0', 2),
+])
+def test_abc_on_lanes_is_abc_on_the_scalar_path_bit_for_bit(law, names, lower, upper, logs, reference, seed):
+    """The optimiser's objective-only path: the lane-parallel evaluator (default) and the trace path give
+    the same ABC run -- every cycle's best value and point -- with another law, reference, colony, seed."""
+    from ehss_controller import laws
+    for n in names:   # the box must be inside the law's gain ranges (else the test is not testing this)
+        assert n in laws.gain_names(law)
+    spec = EpisodeSpec(law=law, reference=reference, duration=0.4, seed=seed,
+                       plant=paper_step_plant(spool_tau=2e-4) if law == 'smc' else None)
+    runs = {}
+    for kernel in ('lanes', 'scalar'):
+        ev = ModelEvaluator(names, spec, kernel=kernel)
+        opt = ABC(lower, upper, seed=seed, colony_size=10, max_cycles=3, log_scale=logs)
+        runs[kernel] = opt.run(ev).to_dict()
+    assert runs['lanes'] == runs['scalar']
+    assert len(runs['lanes']['history']) == 3 and runs['lanes']['evaluations'] > 10
+
+
 def test_validation_messages():
     assert 'unknown controller' in validate_gains('lqr', ['lambda'])
     assert 'unknown gain' in validate_gains('backstepping', ['kp'])

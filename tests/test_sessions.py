@@ -357,8 +357,8 @@ def test_split_tick_integration():
     s.rt_command(0, 0.004, t0 + int(0.4 * s.dt_ns))
     s.rt_tick(t0 + s.dt_ns, t0 + s.dt_ns)
     d = s.streams.d_rand(0)
-    y = m.plant_advance(x, 0.001, 0.0, 0.4 * params.dt, p, d)
-    y = m.plant_advance(y, 0.004, 0.4 * params.dt, 0.6 * params.dt, p, d)
+    y, h = m.plant_advance_carry(x, 0.001, 0.0, 0.4 * params.dt, p, d, 0.0)   # the step carries on
+    y, _ = m.plant_advance_carry(y, 0.004, 0.4 * params.dt, 0.6 * params.dt, p, d, h)
     assert np.array_equal(s.x, y)
     whole = m.plant_tick(x, 0.004, 0.0, p, d)
     assert not np.array_equal(s.x, whole)

@@ -3,7 +3,8 @@
 ``simulate_batch`` runs N episodes (one gain row each) in ONE numba kernel, ``prange`` over episodes.
 Each episode: at every plant tick k the sensors are read (``ehss_plant.model.measure``); every
 ``ratio`` ticks the controller runs ``laws.control_step``; the command is held (zero-order hold) while
-``ehss_plant.model.plant_tick`` integrates one plant tick. The plant ticks at ``min(plant.dt,
+``ehss_plant.model.plant_tick_carry`` integrates one plant tick (the integrator's step carried over
+from tick to tick, as in the plant node). The plant ticks at ``min(plant.dt,
 1/control_rate_hz)``, so control rates above 1 kHz shrink the plant tick to the control period.
 
 Traces are full plant rate, n + 1 samples (k = 0..n, t = k dt); ``u[k]`` is the command applied over
@@ -18,7 +19,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from ehss_plant.model import PlantParams, measure, plant_tick
+from ehss_plant.model import PlantParams, measure, plant_tick_carry
 from ehss_plant.scenario import draw_streams
 
 from . import laws
@@ -115,6 +116,7 @@ def _episode(m: int, law: int, g: np.ndarray, cs: np.ndarray, nominal: np.ndarra
     u = cs[C_U_PREV]
     uu = u
     ring = np.full(delay + 1, u)   # commands in flight (transport delay of ``delay`` plant ticks)
+    h = 0.0                        # integrator step carried from tick to tick (as in the plant node)
     for k in range(n1):
         meas[0], meas[1], meas[2] = measure(x, noise[m, k % nn], p)
         if k % ratio == 0:
@@ -129,7 +131,7 @@ def _episode(m: int, law: int, g: np.ndarray, cs: np.ndarray, nominal: np.ndarra
             for j in range(slots.shape[0]):
                 EST[m, k, j] = cs[slots[j]]
         if k + 1 < n1:
-            x = plant_tick(x, u_apply, k * dt, p, D[m, k % nd])
+            x, h = plant_tick_carry(x, u_apply, k * dt, p, D[m, k % nd], h)
             if not _alive(x):
                 _blank_from(m, k + 1, pos, vel, prs, U, UU, EST, rec_est)
                 return True

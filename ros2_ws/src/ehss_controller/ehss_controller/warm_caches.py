@@ -1,4 +1,5 @@
-"""Compile (or load) every numba kernel the plant and controller nodes run, into numba's disk cache.
+"""Compile (or load) every numba kernel the plant and controller nodes run (and the tuner's lane-parallel
+evaluator), into numba's disk cache.
 
 ``python -m ehss_controller.warm_caches [--if-stale]`` (tools/setup.sh runs it with ``--if-stale`` after the
 build: it returns at once when the cache was warmed from the same sources): the nodes then load
@@ -54,12 +55,17 @@ def warm() -> dict:
 
     plant = PlantSession(PlantParams(), mode='lockstep')
     x = plant.x.copy()
-    m.plant_tick(x, 0.0, 0.0, plant.p, 0.0)
-    m.plant_advance(x, 0.0, 0.0, 0.5 * plant.dt, plant.p, 0.0)
+    m.plant_tick_carry(x, 0.0, 0.0, plant.p, 0.0, 0.0)
+    m.plant_advance_carry(x, 0.0, 0.0, 0.5 * plant.dt, plant.p, 0.0, 0.0)
     plant.sample()
     warm_session(ControllerSession())
+    # the tuner's lane-parallel evaluator (both stage-loop variants compile with advance_lanes)
+    from ehss_plant import lanes as plant_lanes
+
+    from . import lanes
+    lanes.objective_lanes('pid', None, PlantParams(), duration=0.002)
     from ehss_common.realtime import JitLedger
-    sig = JitLedger([m, *_law_modules()]).counts()
+    sig = JitLedger([m, plant_lanes, lanes, *_law_modules()]).counts()
     return {'seconds': time.monotonic() - t0, 'signatures': {k: v for k, v in sig.items() if v}}
 
 

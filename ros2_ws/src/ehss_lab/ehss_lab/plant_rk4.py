@@ -53,6 +53,7 @@ def pid_episode(p: np.ndarray, n: int, kp: float, ki: float, kd: float, r: float
     integ = 0.0
     dt = p[m.P_DT]
     J = 0.0
+    h = 0.0   # the product kernel's carried step
     for k in range(n):
         e = r - x3
         integ += e * dt
@@ -60,7 +61,7 @@ def pid_episode(p: np.ndarray, n: int, kp: float, ki: float, kd: float, r: float
         if n_rk4 > 0:
             x1, x2, x3, x4 = rk4_tick(x1, x2, x3, u, k * dt, p, n_rk4)
         else:
-            x1, x2, x3, x4, _, _, _ = m._advance(x1, x2, x3, x4, u, k * dt, dt, p, 0.0)
+            x1, x2, x3, x4, _, _, _, h = m._advance(x1, x2, x3, x4, u, k * dt, dt, p, 0.0, h)
         if (k + 1) % 10 == 0:
             J += (x3 - r) ** 2 + u * u
     return x3, J

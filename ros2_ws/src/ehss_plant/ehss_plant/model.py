@@ -249,7 +249,7 @@ class PlantParams:
 # ----------------------------------------------------------------------------------------------
 # Right-hand side
 # ----------------------------------------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def clip_abs(u: float, lim: float) -> float:
     """``u`` clipped to [-lim, lim]; ``lim <= 0`` means no limit. THE current clip of the lab: the valve's
     rated-current saturation (``limit_current``) and the controllers' output limit
@@ -262,13 +262,13 @@ def clip_abs(u: float, lim: float) -> float:
     return u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def limit_current(u: float, p: np.ndarray) -> float:
     """The valve's rated-current saturation: clip u to +-rated_current [A] (no clip when it is 0)."""
     return clip_abs(u, p[P_IRATED])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy', inline='always')
 def valve_drop(x1: float, direction: float, pd: float) -> float:
     """Pressure drop across the open metering edge, D = Pd - sign(i) x1 [Pa] (eq. 2.1) for a valve current
     of sign ``direction``; for direction 0 the smaller of both edges, Pd - |x1| (the min of eq. 3.9)."""
@@ -283,7 +283,7 @@ def valve_drop(x1: float, direction: float, pd: float) -> float:
 VALVE_DROP_FLOOR = 1e-4
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def valve_root_floored(x1: float, direction: float, pd: float) -> float:
     """sqrt(max(D, 1e-4 Pd)) [Pa^0.5] with D = ``valve_drop``: the valve square root as a model-based
     controller inverts it (finite and > 0 for any load pressure, also beyond the supply, |x1| >= Pd)."""
@@ -292,7 +292,7 @@ def valve_root_floored(x1: float, direction: float, pd: float) -> float:
     return math.sqrt(rad if rad > floor else floor)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def temperature_delta(t: float, p: np.ndarray) -> float:
     """Temperature change dT(t) [K] of the drift profile."""
     kind = int(p[P_TEMP_KIND])
@@ -315,7 +315,7 @@ def temperature_delta(t: float, p: np.ndarray) -> float:
     return p[P_TEMP_DELTA] * math.sin(2.0 * math.pi * s / tau)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def bulk_modulus(t: float, p: np.ndarray) -> float:
     """True bulk modulus B(t) [Pa] with temperature drift."""
     f = 1.0 + p[P_B_TEMPCO] * temperature_delta(t, p)
@@ -324,7 +324,7 @@ def bulk_modulus(t: float, p: np.ndarray) -> float:
     return p[P_B] * f
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _b0_of_t(t: float, p: np.ndarray) -> float:
     f = 1.0 + p[P_BV_TEMPCO] * temperature_delta(t, p)
     if f < 0.05:
@@ -332,20 +332,66 @@ def _b0_of_t(t: float, p: np.ndarray) -> float:
     return p[P_B0] * f
 
 
-@numba.njit(cache=True)
-def _beta(t: float, x1: float, x2: float, x3: float, p: np.ndarray) -> float:
+#: below this |x| ktanh is its [7/6] Pade form; above, the form at |x| / 2^_TANH_HALVINGS doubled back up
+_TANH_SPLIT = 0.5
+_TANH_HALVINGS = 4
+#: tanh(x) rounds to exactly 1.0 from here on (1 - tanh x = 2 e^-2x < half an ulp of 1)
+_TANH_ONE = 19.1
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _tanh_pade(a: float) -> float:
+    """The odd [7/6] Pade approximant of tanh (accurate to an ulp for |a| < 0.5)."""
+    a2 = a * a
+    return a * (135135.0 + a2 * (17325.0 + a2 * (378.0 + a2))) / \
+        (135135.0 + a2 * (62370.0 + a2 * (3150.0 + 28.0 * a2)))
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def ktanh(x: float) -> float:
+    """tanh(x) for the kernels, within 6 ulp of libm's (tests/docs: docs/plant.md): the [7/6] Pade form
+    for |x| < 0.5; above, the Pade form of |x|/16 doubled back up four times with tanh 2y = 2 tanh y /
+    (1 + tanh^2 y) (which contracts errors towards 1); exactly 1 from |x| = 19.1. Only +, *, / and
+    selects, no library call: the same bits wherever the kernel runs, and SIMD code in the lane-parallel
+    stage loops (ehss_plant.lanes), where a call to libm's tanh or exp would be scalarised."""
+    a = abs(x)
+    r = _tanh_pade(a * (1.0 / 16.0))
+    for _ in range(_TANH_HALVINGS):
+        r = 2.0 * r / (1.0 + r * r)
+    if a < _TANH_SPLIT:
+        r = _tanh_pade(a)
+    if a >= _TANH_ONE:
+        r = 1.0
+    return r if x >= 0.0 else -r
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _inv_vc2(p: np.ndarray) -> float:
+    """1 / vc^2 of the contact's bounded velocity term [s^2/m^2] (0 when vc = 0: the unbounded term)."""
+    vc = p[P_VSAT]
+    return 1.0 / (vc * vc) if vc > 0.0 else 0.0
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _beta_c(t: float, x1: float, x2: float, x3: float, p: np.ndarray, inv_vc2: float) -> float:
+    """beta (eq. 3.1) with 1/vc^2 given (``_inv_vc2``: the integrator hoists it out of the interval)."""
     beta = p[P_KL] + p[P_DKL]
     if p[P_DKL_STEP] != 0.0 and t >= p[P_DKL_T]:
         beta += p[P_DKL_STEP]
     if p[P_CONTACT] != 0.0:
         vc = p[P_VSAT]
         v2 = x2 * x2
-        phi2 = vc * vc * math.tanh(v2 / (vc * vc)) if vc > 0.0 else v2
+        phi2 = vc * vc * ktanh(v2 * inv_vc2) if vc > 0.0 else v2
         beta += p[P_TH1] * x3 * x3 + p[P_TH2] * phi2 + p[P_TH3] * x1 * x1
     return beta
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
+def _beta(t: float, x1: float, x2: float, x3: float, p: np.ndarray) -> float:
+    return _beta_c(t, x1, x2, x3, p, _inv_vc2(p))
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
 def _damping_b0(b0: float, x2: float, p: np.ndarray) -> float:
     """b = b0 + delta_f(xi2) for the (drifted) nominal damping b0 [N s/m]."""
     b = b0
@@ -355,32 +401,32 @@ def _damping_b0(b0: float, x2: float, p: np.ndarray) -> float:
             s = x2 / p[P_VREF]
             s2 = s * s
             # tanh(s2) rounds to exactly 1.0 for s2 >= 20 (1 - tanh = 2 exp(-40) < half an ulp): skip it
-            b += p[P_FMAX] * (math.tanh(s2) if s2 < 20.0 else 1.0)
+            b += p[P_FMAX] * (ktanh(s2) if s2 < 20.0 else 1.0)
         else:
             b += p[P_FMAX]  # v_ref -> 0 limit: delta_f = F_max except at rest
     return b
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _damping(t: float, x2: float, p: np.ndarray) -> float:
     return _damping_b0(_b0_of_t(t, p), x2, p)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def load_stiffness(t: float, x: np.ndarray, p: np.ndarray) -> float:
     """True beta = kl + dkl (+ step) + theta . phi(xi) [N/m] (eq. 3.1, velocity term bounded by vc)."""
     return _beta(t, x[0], x[1], x[2], p)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def damping(t: float, x: np.ndarray, p: np.ndarray) -> float:
     """True b = b0(t) + delta_f(xi) [N s/m] (eq. 3.1, |delta_f| <= F_max)."""
     return _damping(t, x[1], p)
 
 
-@numba.njit(cache=True)
-def disturbance(t: float, p: np.ndarray, d_rand: float) -> float:
-    """Velocity-level disturbance d(t) [m/s] (eq. 2.1); ``d_rand`` is the held random sample."""
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _disturbance_plain(t: float, p: np.ndarray, d_rand: float) -> float:
+    """``disturbance`` of every kind but the sine (no library call: SIMD code in ehss_plant.lanes)."""
     kind = int(p[P_DIST_KIND])
     if kind == DIST_NONE:
         return 0.0
@@ -390,65 +436,97 @@ def disturbance(t: float, p: np.ndarray, d_rand: float) -> float:
         return 0.0
     if kind == DIST_STEP:
         return p[P_DIST_AMP]
-    if kind == DIST_SINE:
-        return p[P_DIST_AMP] * math.sin(2.0 * math.pi * p[P_DIST_FREQ] * (t - p[P_DIST_T0])
-                                        + p[P_DIST_PHASE])
     return d_rand
 
 
-@numba.njit(cache=True)
-def relief_flow(x1: float, p: np.ndarray) -> float:
-    """Flow through the cross-port relief valves from the high- to the low-pressure chamber [m^3/s]:
-    0 below the cracking pressure Pc, relief_flow (s^3, s = (|x1| - Pc)/(Pd - Pc)) up to Pd, then linear
-    with the same slope (C1); odd in x1."""
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def disturbance(t: float, p: np.ndarray, d_rand: float) -> float:
+    """Velocity-level disturbance d(t) [m/s] (eq. 2.1); ``d_rand`` is the held random sample."""
+    if int(p[P_DIST_KIND]) == DIST_SINE and t >= p[P_DIST_T0]:
+        return p[P_DIST_AMP] * math.sin(2.0 * math.pi * p[P_DIST_FREQ] * (t - p[P_DIST_T0])
+                                        + p[P_DIST_PHASE])
+    return _disturbance_plain(t, p, d_rand)
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _relief_c(x1: float, p: np.ndarray, inv_span: float) -> float:
+    """``relief_flow`` with 1/(Pd - Pc) given (the integrator hoists it out of the interval)."""
     qf = p[P_RELIEF_Q]
     z = abs(x1) - p[P_RELIEF_PC]
     if qf <= 0.0 or z <= 0.0:
         return 0.0
-    s = z / (p[P_PD] - p[P_RELIEF_PC])
+    s = z * inv_span
     q = qf * s * s * s if s <= 1.0 else qf * (3.0 * s - 2.0)
     return q if x1 > 0.0 else -q
 
 
-#: constants of the right-hand side (``_rhs_consts``): 4B/Vt, b0, and 1.0 when a temperature profile makes
-#: B and b0 time-dependent (then they are evaluated per stage)
-_RC_CB, _RC_B0, _RC_TEMP = 0, 1, 2
+@numba.njit(cache=True, error_model='numpy')
+def relief_flow(x1: float, p: np.ndarray) -> float:
+    """Flow through the cross-port relief valves from the high- to the low-pressure chamber [m^3/s]:
+    0 below the cracking pressure Pc, relief_flow (s^3, s = (|x1| - Pc)/(Pd - Pc)) up to Pd, then linear
+    with the same slope (C1); odd in x1."""
+    return _relief_c(x1, p, 1.0 / (p[P_PD] - p[P_RELIEF_PC]))
 
 
-@numba.njit(cache=True)
+#: the kernel constants ``c = _rhs_consts(p)`` are a tuple: the packed parameters (same ``P_*`` indices),
+#: then 4B/Vt, b0, 1.0 when a temperature profile makes B and b0 time-dependent (then they are evaluated per
+#: stage), 1/mt, 1/vc^2, 1/(Pd - Pc). A tuple of scalars, not the array: inside a kernel its values are
+#: loop invariants that the compiler keeps in registers (an array might alias what the loop writes), which
+#: is what lets the lane-parallel stage loops vectorise (ehss_plant.lanes).
+_RC_CB, _RC_B0, _RC_TEMP, _RC_INV_MT, _RC_INV_VC2, _RC_INV_SPAN = range(N_PARAMS, N_PARAMS + 6)
+
+
+@numba.njit(cache=True, error_model='numpy')
 def _rhs_consts(p: np.ndarray):
-    """The time- and state-independent factors of ``_rhs`` (computed with the same operations, so the
-    right-hand side is bit for bit the same whether they are hoisted out of a step or not)."""
+    """The kernel constants of ``p`` (see above; computed with the same operations wherever they are
+    made, so the right-hand side is bit for bit the same whether they are hoisted out of a step or not)."""
     temp = 1.0 if int(p[P_TEMP_KIND]) != TEMP_NONE else 0.0
-    return 4.0 * p[P_B] / p[P_VT], p[P_B0], temp
+    return (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14],
+            p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27],
+            p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40],
+            4.0 * p[P_B] / p[P_VT], p[P_B0], temp, 1.0 / p[P_MT], _inv_vc2(p),
+            1.0 / (p[P_PD] - p[P_RELIEF_PC]))
 
 
-@numba.njit(cache=True)
-def _rhs_c(t: float, x1: float, x2: float, x3: float, i: float, c, p: np.ndarray, d_rand: float):
-    """``_rhs`` with its constant factors ``c = _rhs_consts(p)`` precomputed (the integrator hoists them
-    out of the interval). THE right-hand side: eq. (2.1) + relief + load (3.1)."""
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _rhs_c(t: float, x1: float, x2: float, x3: float, i: float, c, d_rand: float):
+    """``_rhs`` with the kernel constants ``c = _rhs_consts(p)`` (the integrator hoists them out of the
+    interval). THE right-hand side: eq. (2.1) + relief + load (3.1): the time-dependent terms (temperature
+    drift of B and b0, the disturbance), then ``_rhs_core``."""
     cb, b0 = c[_RC_CB], c[_RC_B0]
     if c[_RC_TEMP] != 0.0:
-        cb = 4.0 * bulk_modulus(t, p) / p[P_VT]
-        b0 = _b0_of_t(t, p)
-    rad = valve_drop(x1, i, p[P_PD])
+        cb = 4.0 * bulk_modulus(t, c) / c[P_VT]
+        b0 = _b0_of_t(t, c)
+    return _rhs_core(t, x1, x2, x3, i, c, cb, b0, disturbance(t, c, d_rand))
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _rhs_core(t: float, x1: float, x2: float, x3: float, i: float, c, cb: float, b0: float, d: float):
+    """The right-hand side given 4B/Vt ``cb`` [Pa/m^3], the nominal damping ``b0`` [N s/m] and the
+    disturbance ``d`` [m/s] at t: only +, -, *, /, sqrt, abs and selects (SIMD code in ehss_plant.lanes)."""
+    rad = valve_drop(x1, i, c[P_PD])
     # orifice flow reverses with the pressure drop: for D < 0 the chamber above supply discharges back
     # through the open valve (signed root), so the law is defined for every x1
-    root = math.sqrt(rad) if rad >= 0.0 else -math.sqrt(-rad)
-    q = p[P_K] * i * root - p[P_ALPHA] * x1 / (1.0 + p[P_GAMMA] * abs(i)) - relief_flow(x1, p) - p[P_S] * x2
+    root = math.sqrt(abs(rad))
+    if rad < 0.0:
+        root = -root
+    q = c[P_K] * i * root - c[P_ALPHA] * x1 / (1.0 + c[P_GAMMA] * abs(i)) \
+        - _relief_c(x1, c, c[_RC_INV_SPAN]) \
+        - c[P_S] * x2
     dx1 = cb * q
-    dx2 = (p[P_S] * x1 - _damping_b0(b0, x2, p) * x2 - _beta(t, x1, x2, x3, p) * x3) / p[P_MT]
-    dx3 = x2 + disturbance(t, p, d_rand)
+    dx2 = (c[P_S] * x1 - _damping_b0(b0, x2, c) * x2 - _beta_c(t, x1, x2, x3, c, c[_RC_INV_VC2]) * x3) \
+        * c[_RC_INV_MT]
+    dx3 = x2 + d
     return dx1, dx2, dx3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _rhs(t: float, x1: float, x2: float, x3: float, i: float, p: np.ndarray, d_rand: float):
     """dx1/dt, dx2/dt, dx3/dt for valve current ``i`` [A] (eq. 2.1 + relief + load 3.1)."""
-    return _rhs_c(t, x1, x2, x3, i, _rhs_consts(p), p, d_rand)
+    return _rhs_c(t, x1, x2, x3, i, _rhs_consts(p), d_rand)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def derivative(t: float, x: np.ndarray, u: float, p: np.ndarray, d_rand: float = 0.0) -> np.ndarray:
     """dx/dt of the model (module docstring) for command ``u`` [A] (rated-current saturation applied).
     With spool dynamics off the valve current is the saturated command (x4 is not used)."""
@@ -484,7 +562,7 @@ _E1, _E3, _E4 = 71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0
 _E5, _E6, _E7 = -17253.0 / 339200.0, 22.0 / 525.0, -1.0 / 40.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _current(tr: float, i0: float, ul: float, p: np.ndarray) -> float:
     """Valve current at tr [s] after the interval start: exact first-order spool response (or ul)."""
     tau = p[P_TAU_V]
@@ -493,48 +571,105 @@ def _current(tr: float, i0: float, ul: float, p: np.ndarray) -> float:
     return ul
 
 
-@numba.njit(cache=True)
-def _f(t0: float, tr: float, y1: float, y2: float, y3: float, i0: float, ul: float, c, p: np.ndarray,
-       d_rand: float):
-    return _rhs_c(t0 + tr, y1, y2, y3, _current(tr, i0, ul, p), c, p, d_rand)
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _f(t0: float, tr: float, y1: float, y2: float, y3: float, i0: float, ul: float, c, d_rand: float):
+    """The right-hand side at interval time tr with the valve current of the interval (kernel constants c)."""
+    return _rhs_c(t0 + tr, y1, y2, y3, _current(tr, i0, ul, c), c, d_rand)
 
 
-@numba.njit(cache=True)
-def _dp5_step(t0: float, tr: float, h: float, y1: float, y2: float, y3: float, k11: float, k12: float,
-              k13: float, i0: float, ul: float, c, p: np.ndarray, d_rand: float):
-    """One Dormand-Prince step from interval time tr with FSAL slope k1; returns the new state, its
-    slope (k7) and the weighted error norm (max over x1, x2, x3 of |error| / tolerance)."""
-    k21, k22, k23 = _f(t0, tr + _C2 * h, y1 + h * _A21 * k11, y2 + h * _A21 * k12, y3 + h * _A21 * k13,
-                       i0, ul, c, p, d_rand)
-    k31, k32, k33 = _f(t0, tr + _C3 * h, y1 + h * (_A31 * k11 + _A32 * k21),
-                       y2 + h * (_A31 * k12 + _A32 * k22), y3 + h * (_A31 * k13 + _A32 * k23),
-                       i0, ul, c, p, d_rand)
-    k41, k42, k43 = _f(t0, tr + _C4 * h, y1 + h * (_A41 * k11 + _A42 * k21 + _A43 * k31),
-                       y2 + h * (_A41 * k12 + _A42 * k22 + _A43 * k32),
-                       y3 + h * (_A41 * k13 + _A42 * k23 + _A43 * k33), i0, ul, c, p, d_rand)
-    k51, k52, k53 = _f(t0, tr + _C5 * h, y1 + h * (_A51 * k11 + _A52 * k21 + _A53 * k31 + _A54 * k41),
-                       y2 + h * (_A51 * k12 + _A52 * k22 + _A53 * k32 + _A54 * k42),
-                       y3 + h * (_A51 * k13 + _A52 * k23 + _A53 * k33 + _A54 * k43), i0, ul, c, p, d_rand)
-    k61, k62, k63 = _f(t0, tr + h,
-                       y1 + h * (_A61 * k11 + _A62 * k21 + _A63 * k31 + _A64 * k41 + _A65 * k51),
-                       y2 + h * (_A61 * k12 + _A62 * k22 + _A63 * k32 + _A64 * k42 + _A65 * k52),
-                       y3 + h * (_A61 * k13 + _A62 * k23 + _A63 * k33 + _A64 * k43 + _A65 * k53),
-                       i0, ul, c, p, d_rand)
-    z1 = y1 + h * (_B1 * k11 + _B3 * k31 + _B4 * k41 + _B5 * k51 + _B6 * k61)
-    z2 = y2 + h * (_B1 * k12 + _B3 * k32 + _B4 * k42 + _B5 * k52 + _B6 * k62)
-    z3 = y3 + h * (_B1 * k13 + _B3 * k33 + _B4 * k43 + _B5 * k53 + _B6 * k63)
-    k71, k72, k73 = _f(t0, tr + h, z1, z2, z3, i0, ul, c, p, d_rand)
-    tol = p[P_TOL]
-    e1 = abs(h * (_E1 * k11 + _E3 * k31 + _E4 * k41 + _E5 * k51 + _E6 * k61 + _E7 * k71))
-    e2 = abs(h * (_E1 * k12 + _E3 * k32 + _E4 * k42 + _E5 * k52 + _E6 * k62 + _E7 * k72))
-    e3 = abs(h * (_E1 * k13 + _E3 * k33 + _E4 * k43 + _E5 * k53 + _E6 * k63 + _E7 * k73))
+@numba.njit(cache=True, error_model='numpy')
+def plain_plant(p: np.ndarray) -> bool:
+    """True when nothing in the right-hand side needs a library call (no spool lag, no temperature drift,
+    no sine disturbance): then ``_f_plain`` is ``_f`` bit for bit."""
+    return p[P_TAU_V] <= 0.0 and int(p[P_TEMP_KIND]) == TEMP_NONE and int(p[P_DIST_KIND]) != DIST_SINE
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _f_plain(t0: float, tr: float, y1: float, y2: float, y3: float, ul: float, c, d_rand: float):
+    """``_f`` for a ``plain_plant``: the current is ul (no spool lag), B and b0 are constants, the
+    disturbance is call-free; the same operations as ``_f`` there, so the same bits."""
+    return _rhs_core(t0 + tr, y1, y2, y3, ul, c, c[_RC_CB], c[_RC_B0], _disturbance_plain(t0 + tr, c, d_rand))
+
+
+@numba.njit(cache=True, error_model='numpy', inline='always')
+def _f_plain_i(t0: float, tr: float, y1: float, y2: float, y3: float, i0: float, ul: float, c, d_rand: float):
+    """``_f_plain`` with ``_f``'s arguments (i0 unused: no spool lag)."""
+    return _f_plain(t0, tr, y1, y2, y3, ul, c, d_rand)
+
+
+# The Butcher combinations of one Dormand-Prince step, one function per stage input, so the scalar step
+# (``_dp5_step``) and the lane-parallel one (``ehss_plant.lanes``) evaluate the very same expressions.
+@numba.njit(cache=True, error_model='numpy')
+def _in2(h: float, y: float, a1: float) -> float:
+    return y + h * _A21 * a1
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _in3(h: float, y: float, a1: float, a2: float) -> float:
+    return y + h * (_A31 * a1 + _A32 * a2)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _in4(h: float, y: float, a1: float, a2: float, a3: float) -> float:
+    return y + h * (_A41 * a1 + _A42 * a2 + _A43 * a3)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _in5(h: float, y: float, a1: float, a2: float, a3: float, a4: float) -> float:
+    return y + h * (_A51 * a1 + _A52 * a2 + _A53 * a3 + _A54 * a4)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _in6(h: float, y: float, a1: float, a2: float, a3: float, a4: float, a5: float) -> float:
+    return y + h * (_A61 * a1 + _A62 * a2 + _A63 * a3 + _A64 * a4 + _A65 * a5)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _sol5(h: float, y: float, a1: float, a3: float, a4: float, a5: float, a6: float) -> float:
+    """The 5th-order solution."""
+    return y + h * (_B1 * a1 + _B3 * a3 + _B4 * a4 + _B5 * a5 + _B6 * a6)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _err5(h: float, a1: float, a3: float, a4: float, a5: float, a6: float, a7: float) -> float:
+    """|5th - 4th order solution| of one component."""
+    return abs(h * (_E1 * a1 + _E3 * a3 + _E4 * a4 + _E5 * a5 + _E6 * a6 + _E7 * a7))
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _err_norm(e1: float, e2: float, e3: float, tol: float) -> float:
+    """Weighted error norm: max over x1, x2, x3 of |error| / tolerance (1e30 for NaN or overflow)."""
     err = max(e1 / (tol * TOL_PRESSURE_PER_VELOCITY), e2 / tol, e3 / (tol * TOL_POSITION_PER_VELOCITY))
     if not err < 1e30:  # NaN or overflow: reject
         err = 1e30
+    return err
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _dp5_step(t0: float, tr: float, h: float, y1: float, y2: float, y3: float, k11: float, k12: float,
+              k13: float, i0: float, ul: float, c, d_rand: float):
+    """One Dormand-Prince step from interval time tr with FSAL slope k1; returns the new state, its
+    slope (k7) and the weighted error norm (max over x1, x2, x3 of |error| / tolerance)."""
+    k21, k22, k23 = _f(t0, tr + _C2 * h, _in2(h, y1, k11), _in2(h, y2, k12), _in2(h, y3, k13),
+                       i0, ul, c, d_rand)
+    k31, k32, k33 = _f(t0, tr + _C3 * h, _in3(h, y1, k11, k21), _in3(h, y2, k12, k22),
+                       _in3(h, y3, k13, k23), i0, ul, c, d_rand)
+    k41, k42, k43 = _f(t0, tr + _C4 * h, _in4(h, y1, k11, k21, k31), _in4(h, y2, k12, k22, k32),
+                       _in4(h, y3, k13, k23, k33), i0, ul, c, d_rand)
+    k51, k52, k53 = _f(t0, tr + _C5 * h, _in5(h, y1, k11, k21, k31, k41), _in5(h, y2, k12, k22, k32, k42),
+                       _in5(h, y3, k13, k23, k33, k43), i0, ul, c, d_rand)
+    k61, k62, k63 = _f(t0, tr + h, _in6(h, y1, k11, k21, k31, k41, k51), _in6(h, y2, k12, k22, k32, k42, k52),
+                       _in6(h, y3, k13, k23, k33, k43, k53), i0, ul, c, d_rand)
+    z1 = _sol5(h, y1, k11, k31, k41, k51, k61)
+    z2 = _sol5(h, y2, k12, k32, k42, k52, k62)
+    z3 = _sol5(h, y3, k13, k33, k43, k53, k63)
+    k71, k72, k73 = _f(t0, tr + h, z1, z2, z3, i0, ul, c, d_rand)
+    err = _err_norm(_err5(h, k11, k31, k41, k51, k61, k71), _err5(h, k12, k32, k42, k52, k62, k72),
+                    _err5(h, k13, k33, k43, k53, k63, k73), c[P_TOL])
     return z1, z2, z3, k71, k72, k73, err
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _step_factor(err: float) -> float:
     """Step-size factor 0.9 err^(-1/5), limited to [0.02, 5]."""
     if err <= 1.2e-4:   # 0.9 err^-0.2 >= 5
@@ -546,7 +681,7 @@ def _step_factor(err: float) -> float:
 RESERVE_ATTEMPTS = 4
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def _current_reversal(duration: float, i0: float, ul: float, p: np.ndarray) -> float:
     """With spool lag, the instant in (0, duration) at which the valve current crosses zero on its way from
     i0 to ul (the valve law switches metering edge there: the right-hand side has a kink in time, which the
@@ -560,97 +695,149 @@ def _current_reversal(duration: float, i0: float, ul: float, p: np.ndarray) -> f
     return duration
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
+def _first_step(h0: float, seg: float) -> float:
+    """The first attempt's step of an interval: the step carried over from the previous interval ``h0``
+    (the step-size carry-over), at most the segment ``seg``; the whole segment when nothing is carried
+    (h0 <= 0: after a reset, or the first interval)."""
+    return h0 if 0.0 < h0 < seg else seg
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _plan(cap: int, attempts: int, duration: float, tr: float, seg: float, h: float):
+    """Before an attempt: (budget, seg, step to try, last, wanted step). With RESERVE_ATTEMPTS or fewer
+    attempts left of ``cap`` the rest of the interval is split evenly (``budget``); ``last``: the step
+    reaches the end of the segment (and is cut to it; ``wanted`` is the step before the cut)."""
+    left = cap - attempts
+    budget = left <= RESERVE_ATTEMPTS
+    if budget:
+        seg = duration
+        h = (duration - tr) / left
+    rem = seg - tr
+    last = h >= rem * (1.0 - 1e-12)
+    wanted = h
+    if last:
+        h = rem
+    return budget, seg, h, last, wanted
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _settle(err: float, budget: bool, last: bool, duration: float, tr: float, seg: float, h: float,
+            wanted: float, h_carry: float):
+    """After an attempt of step h with error norm ``err``: (accepted, forced, tr, seg, next step, carried
+    step). Accepted when err <= 1 or on the budget (then forced if err > 1); the next step is the
+    controller's 0.9 err^-1/5 (at most 0.9 after a rejection); the carried step is the larger of that
+    proposal and the step wanted before the cut to the segment end."""
+    if err <= 1.0 or budget:
+        tr = seg if last else tr + h
+        if last:
+            seg = duration
+        h *= _step_factor(err)
+        return True, err > 1.0, tr, seg, h, (h if h > wanted else wanted)
+    return False, False, tr, seg, h * min(_step_factor(err), 0.9), h_carry
+
+
+@numba.njit(cache=True, error_model='numpy')
 def _advance(x1: float, x2: float, x3: float, x4: float, u: float, t: float, duration: float,
-             p: np.ndarray, d_rand: float):
-    """Integrate ``duration`` [s] from t with u held; returns the state and the work
-    (attempts, rejected, forced). The first attempt covers the whole interval (with spool lag: up to the
-    current's zero crossing, where a step ends); error control until RESERVE_ATTEMPTS attempts are left of
-    ``max_substeps``, which then split the rest evenly (accepted, counted as forced when their error
-    exceeds the tolerance): at most max_substeps attempts."""
+             p: np.ndarray, d_rand: float, h0: float = 0.0):
+    """Integrate ``duration`` [s] from t with u held; returns the state, the work (attempts, rejected,
+    forced) and the step to carry into the next interval [s]. The first attempt uses the step ``h0`` the
+    previous interval ended with (``_first_step``; h0 <= 0: the whole interval, with spool lag up to the
+    current's zero crossing, where a step ends); error control (``_plan``, ``_settle``) until
+    RESERVE_ATTEMPTS attempts are left of ``max_substeps``, which then split the rest evenly (accepted,
+    counted as forced when their error exceeds the tolerance): at most max_substeps attempts."""
     ul = limit_current(u, p)
     i0 = x4 if p[P_TAU_V] > 0.0 else ul
     cap = max(int(p[P_MAXSUB]), 1)
     c = _rhs_consts(p)
-    k1, k2, k3 = _f(t, 0.0, x1, x2, x3, i0, ul, c, p, d_rand)
+    k1, k2, k3 = _f(t, 0.0, x1, x2, x3, i0, ul, c, d_rand)
     seg = _current_reversal(duration, i0, ul, p)   # end of the current segment of the interval
     tr = 0.0
-    h = seg
+    h = _first_step(h0, seg)
+    h_carry = h
     attempts = 0
     rejected = 0
     forced = 0
     while tr < duration:
-        left = cap - attempts
-        budget = left <= RESERVE_ATTEMPTS
-        if budget:
-            seg = duration
-            h = (duration - tr) / left
-        rem = seg - tr
-        last = h >= rem * (1.0 - 1e-12)
-        if last:
-            h = rem
-        z1, z2, z3, q1, q2, q3, err = _dp5_step(t, tr, h, x1, x2, x3, k1, k2, k3, i0, ul, c, p, d_rand)
+        budget, seg, h, last, wanted = _plan(cap, attempts, duration, tr, seg, h)
+        z1, z2, z3, q1, q2, q3, err = _dp5_step(t, tr, h, x1, x2, x3, k1, k2, k3, i0, ul, c, d_rand)
         attempts += 1
-        if err <= 1.0 or budget:
-            if err > 1.0:
-                forced += 1
-            tr = seg if last else tr + h
-            if last:
-                seg = duration
+        ok, frc, tr, seg, h, h_carry = _settle(err, budget, last, duration, tr, seg, h, wanted, h_carry)
+        if ok:
             x1, x2, x3, k1, k2, k3 = z1, z2, z3, q1, q2, q3
-            h *= _step_factor(err)
+            forced += frc
         else:
             rejected += 1
-            h *= min(_step_factor(err), 0.9)
-    return x1, x2, x3, _current(duration, i0, ul, p), attempts, rejected, forced
+    return x1, x2, x3, _current(duration, i0, ul, p), attempts, rejected, forced, h_carry
 
 
-@numba.njit(cache=True)
-def plant_advance(x: np.ndarray, u: float, t: float, duration: float, p: np.ndarray,
-                  d_rand: float = 0.0) -> np.ndarray:
-    """State after ``duration`` [s] (0 < duration <= dt) from time t [s] holding command u [A]: the same
-    scheme as ``plant_tick`` on a sub-interval (the realtime node applies a command at its arrival
-    instant inside a tick). duration <= 0 returns x with the valve current updated (spool off)."""
+@numba.njit(cache=True, error_model='numpy')
+def plant_advance_carry(x: np.ndarray, u: float, t: float, duration: float, p: np.ndarray, d_rand: float,
+                        h: float):
+    """THE plant step of the lab: state after ``duration`` [s] (0 < duration <= dt) from time t [s] holding
+    command u [A], starting with the integrator step ``h`` [s] carried over from the previous interval
+    (0 after a reset: the whole interval). Returns (state (4,), the step to carry on [s]). The plant node,
+    the closed-loop simulator and the lane-parallel evaluator all advance the plant this way, so their
+    episodes agree bit for bit. duration <= 0 returns x with the valve current updated (spool off) and h."""
     out = np.empty(4)
     if duration <= 0.0:
         out[:] = x
         if p[P_TAU_V] <= 0.0:
             out[3] = limit_current(u, p)
-        return out
-    y1, y2, y3, y4, _, _, _ = _advance(x[0], x[1], x[2], x[3], u, t, duration, p, d_rand)
+        return out, h
+    y1, y2, y3, y4, _, _, _, hn = _advance(x[0], x[1], x[2], x[3], u, t, duration, p, d_rand, h)
     out[0] = y1
     out[1] = y2
     out[2] = y3
     out[3] = y4
+    return out, hn
+
+
+@numba.njit(cache=True, error_model='numpy')
+def plant_tick_carry(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float, h: float):
+    """``plant_advance_carry`` over one control tick dt: (state (4,), carried step [s])."""
+    return plant_advance_carry(x, u, t, p[P_DT], p, d_rand, h)
+
+
+@numba.njit(cache=True, error_model='numpy')
+def plant_advance(x: np.ndarray, u: float, t: float, duration: float, p: np.ndarray,
+                  d_rand: float = 0.0) -> np.ndarray:
+    """``plant_advance_carry`` from a fresh start (no carried step): the state only."""
+    out, _ = plant_advance_carry(x, u, t, duration, p, d_rand, 0.0)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def plant_tick(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0) -> np.ndarray:
-    """State after one control tick dt from time t [s] holding command u [A] (ZOH, valve saturation)."""
+    """State after one control tick dt from time t [s] holding command u [A] (ZOH, valve saturation), from
+    a fresh start (no carried step; the first tick of a run)."""
     return plant_advance(x, u, t, p[P_DT], p, d_rand)
 
 
-@numba.njit(cache=True)
-def plant_tick_stats(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0):
-    """``plant_tick`` and the integrator's work on it: (state (4,), attempts, rejected, forced)."""
-    y1, y2, y3, y4, a, r, f = _advance(x[0], x[1], x[2], x[3], u, t, p[P_DT], p, d_rand)
+@numba.njit(cache=True, error_model='numpy')
+def plant_tick_stats(x: np.ndarray, u: float, t: float, p: np.ndarray, d_rand: float = 0.0, h: float = 0.0):
+    """``plant_tick_carry`` and the integrator's work on it: (state (4,), attempts, rejected, forced,
+    carried step [s])."""
+    y1, y2, y3, y4, a, r, f, hn = _advance(x[0], x[1], x[2], x[3], u, t, p[P_DT], p, d_rand, h)
     out = np.empty(4)
     out[0] = y1
     out[1] = y2
     out[2] = y3
     out[3] = y4
-    return out, a, r, f
+    return out, a, r, f, hn
 
 
-@numba.njit(cache=True, parallel=True)
-def plant_tick_batch(X: np.ndarray, U: np.ndarray, t: float, p: np.ndarray, D: np.ndarray) -> np.ndarray:
-    """``plant_tick`` for N plants: X (N,4), U (N,), D (N,) random-disturbance samples -> (N,4)."""
+@numba.njit(cache=True, parallel=True, error_model='numpy')
+def plant_tick_batch(X: np.ndarray, U: np.ndarray, t: float, p: np.ndarray, D: np.ndarray,
+                     H: np.ndarray) -> np.ndarray:
+    """``plant_tick_carry`` for N plants: X (N,4), U (N,), D (N,) random-disturbance samples, H (N,) carried
+    steps (updated in place) -> (N,4)."""
     n = X.shape[0]
     out = np.empty((n, 4))
     dt = p[P_DT]
     for m in numba.prange(n):
-        y1, y2, y3, y4, _, _, _ = _advance(X[m, 0], X[m, 1], X[m, 2], X[m, 3], U[m], t, dt, p, D[m])
+        y1, y2, y3, y4, _, _, _, H[m] = _advance(X[m, 0], X[m, 1], X[m, 2], X[m, 3], U[m], t, dt, p, D[m],
+                                                 H[m])
         out[m, 0] = y1
         out[m, 1] = y2
         out[m, 2] = y3
@@ -658,14 +845,15 @@ def plant_tick_batch(X: np.ndarray, U: np.ndarray, t: float, p: np.ndarray, D: n
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def run_ticks(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.ndarray) -> np.ndarray:
-    """Open-loop run: n ticks with commands U (n,) and random samples D (n,) -> states (n+1, 4)."""
+    """Open-loop run from a fresh start: n ticks with commands U (n,) and random samples D (n,) -> states
+    (n+1, 4), the step carried from tick to tick as in the plant node."""
     out, _, _, _ = run_ticks_stats(x0, U, t0, p, D)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def run_ticks_stats(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.ndarray):
     """``run_ticks`` and the integrator's work per tick: (states (n+1, 4), attempts (n,), rejected (n,),
     forced (n,))."""
@@ -680,8 +868,10 @@ def run_ticks_stats(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: 
     out[0, 2] = x3
     out[0, 3] = x4
     dt = p[P_DT]
+    h = 0.0
     for k in range(n):
-        x1, x2, x3, x4, att[k], rej[k], frc[k] = _advance(x1, x2, x3, x4, U[k], t0 + k * dt, dt, p, D[k])
+        x1, x2, x3, x4, att[k], rej[k], frc[k], h = _advance(x1, x2, x3, x4, U[k], t0 + k * dt, dt, p, D[k],
+                                                             h)
         out[k + 1, 0] = x1
         out[k + 1, 1] = x2
         out[k + 1, 2] = x3
@@ -689,7 +879,7 @@ def run_ticks_stats(x0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: 
     return out, att, rej, frc
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model='numpy')
 def run_ticks_batch(X0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: np.ndarray) -> np.ndarray:
     """Open-loop runs of N plants: X0 (N,4), U (N,n), D (N,n) -> states (N, n+1, 4); prange over plants
     (each plant runs its whole tick loop on one thread: far cheaper than a parallel launch per tick)."""
@@ -702,8 +892,9 @@ def run_ticks_batch(X0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: 
         out[j, 0, 1] = x2
         out[j, 0, 2] = x3
         out[j, 0, 3] = x4
+        h = 0.0
         for k in range(n):
-            x1, x2, x3, x4, _, _, _ = _advance(x1, x2, x3, x4, U[j, k], t0 + k * dt, dt, p, D[j, k])
+            x1, x2, x3, x4, _, _, _, h = _advance(x1, x2, x3, x4, U[j, k], t0 + k * dt, dt, p, D[j, k], h)
             out[j, k + 1, 0] = x1
             out[j, k + 1, 1] = x2
             out[j, k + 1, 2] = x3
@@ -711,13 +902,14 @@ def run_ticks_batch(X0: np.ndarray, U: np.ndarray, t0: float, p: np.ndarray, D: 
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def acceleration(t: float, x: np.ndarray, p: np.ndarray) -> float:
     """True piston acceleration dx2/dt [m/s^2] at state x (eq. 2.1)."""
-    return (p[P_S] * x[0] - _damping(t, x[1], p) * x[1] - _beta(t, x[0], x[1], x[2], p) * x[2]) / p[P_MT]
+    return (p[P_S] * x[0] - _damping(t, x[1], p) * x[1] - _beta(t, x[0], x[1], x[2], p) * x[2]) \
+        * (1.0 / p[P_MT])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def measure(x: np.ndarray, noise_row: np.ndarray, p: np.ndarray):
     """Sensor readings (position m, velocity m/s, pressure Pa); noise_row: 3 standard normal draws."""
     pos = x[2] + p[P_NOISE_POS] * noise_row[0]
@@ -726,7 +918,7 @@ def measure(x: np.ndarray, noise_row: np.ndarray, p: np.ndarray):
     return pos, vel, prs
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model='numpy')
 def observe(t: float, x: np.ndarray, p: np.ndarray, noise_row: np.ndarray, d_rand: float):
     """Everything a published sample reports, in one call: (pos m, vel m/s, pressure Pa [measured],
     true acceleration m/s^2, d(t) m/s, beta N/m, b N s/m, B(t) Pa)."""

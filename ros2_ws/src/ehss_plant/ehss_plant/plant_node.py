@@ -380,8 +380,8 @@ class PlantNode(Node):
         t0 = time.monotonic()
         s = self.session
         x = s.x.copy()
-        m.plant_tick(x, 0.0, 0.0, s.p, 0.0)
-        m.plant_advance(x, 0.0, 0.0, 0.5 * s.dt, s.p, 0.0)
+        m.plant_tick_carry(x, 0.0, 0.0, s.p, 0.0, 0.0)
+        m.plant_advance_carry(x, 0.0, 0.0, 0.5 * s.dt, s.p, 0.0, 0.0)
         s.sample()
         wire.PLANT_STATE.pack(0, 0, *s.sample())
         wire.VALVE_COMMAND.unpack(wire.VALVE_COMMAND.pack(0, 0, 0, 0.0))

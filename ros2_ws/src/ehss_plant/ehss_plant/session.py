@@ -113,6 +113,7 @@ class PlantSession:
         if seed_offset is not None:
             self.seed_offset = int(seed_offset)
         self.x = self.params.initial_state()
+        self.h = 0.0                 # integrator step carried into the next tick [s] (0: a fresh start)
         self.k = 0
         self.streams = StreamCursor(self.params, self.params.seed + self.seed_offset)
         self.u_good = 0.0            # last accepted command [A]
@@ -135,6 +136,7 @@ class PlantSession:
     def set_state(self, position: float, velocity: float, load_pressure: float, reset_step: bool) -> None:
         """Overwrite x1..x3 (x4 kept); optionally back to step 0. Nothing pending afterwards."""
         self.x = np.array([load_pressure, velocity, position, self.x[3]], dtype=np.float64)
+        self.h = 0.0                 # a new state: the integrator starts afresh
         if reset_step:
             self.k = 0
         self.published = False
@@ -164,9 +166,9 @@ class PlantSession:
 
     # ------------------------------------------------------------------ integration
     def integrate(self, u: float) -> None:
-        """Tick k -> k+1 holding u [A] (``model.plant_tick``; the current limit is inside)."""
+        """Tick k -> k+1 holding u [A] (``model.plant_tick_carry``; the current limit is inside)."""
         k = self.k
-        self.x = m.plant_tick(self.x, u, k * self.dt, self.p, self.streams.d_rand(k))
+        self.x, self.h = m.plant_tick_carry(self.x, u, k * self.dt, self.p, self.streams.d_rand(k), self.h)
         self.u_applied = u
         self.k = k + 1
         self.c['ticks'] += 1
@@ -176,17 +178,17 @@ class PlantSession:
         k = self.k
         t0 = k * self.dt
         d = self.streams.d_rand(k)
-        x, u, f = self.x, u_start, 0.0
+        x, h, u, f = self.x, self.h, u_start, 0.0
         for f_next, u_next in switches:
             if f_next > f:
-                x = m.plant_advance(x, u, t0 + f * self.dt, (f_next - f) * self.dt, self.p, d)
+                x, h = m.plant_advance_carry(x, u, t0 + f * self.dt, (f_next - f) * self.dt, self.p, d, h)
                 f = f_next
             u = u_next
         if f == 0.0:
-            x = m.plant_tick(x, u, t0, self.p, d)
+            x, h = m.plant_tick_carry(x, u, t0, self.p, d, h)
         elif f < 1.0:
-            x = m.plant_advance(x, u, t0 + f * self.dt, (1.0 - f) * self.dt, self.p, d)
-        self.x = x
+            x, h = m.plant_advance_carry(x, u, t0 + f * self.dt, (1.0 - f) * self.dt, self.p, d, h)
+        self.x, self.h = x, h
         self.u_applied = u
         self.k = k + 1
         self.c['ticks'] += 1

@@ -118,7 +118,8 @@ def test_hoisted_right_hand_side_is_the_model(variant):
         q = (params.k * i * root - params.alpha * x[0] / (1.0 + params.gamma * abs(i))
              - m.relief_flow(x[0], p) - params.S * x[1])
         want = [4.0 * m.bulk_modulus(t, p) / params.Vt * q,
-                (params.S * x[0] - m.damping(t, x, p) * x[1] - m.load_stiffness(t, x, p) * x[2]) / params.mt,
+                (params.S * x[0] - m.damping(t, x, p) * x[1] - m.load_stiffness(t, x, p) * x[2])
+                * (1.0 / params.mt),   # the kernel multiplies by the hoisted 1/mt
                 x[1] + m.disturbance(t, p, d)]
         got = m.derivative(t, x, u, p, d)
         assert list(got[:3]) == want, (variant, t, x, u)
@@ -310,7 +311,7 @@ def test_work_per_tick_is_bounded():
     tiny = params.replace(max_substeps=6).pack()
     _, att, _, forced = m.run_ticks_stats(np.zeros(4), U, 0.0, tiny, np.zeros(U.size))
     assert att.max() == 6 and forced.sum() > 0
-    _, a, r, f = m.plant_tick_stats(np.zeros(4), 0.0, 0.0, params.pack(), 0.0)
+    _, a, r, f, _ = m.plant_tick_stats(np.zeros(4), 0.0, 0.0, params.pack(), 0.0)
     assert (a, r, f) == (1, 0, 0)  # at rest: one step
 
 
@@ -321,12 +322,15 @@ def test_batch_equals_single_bit_for_bit():
     N = 64
     X = np.column_stack([rng.uniform(-1e7, 1e7, N), rng.uniform(-0.5, 0.5, N), rng.uniform(-0.3, 0.3, N),
                          np.zeros(N)])
+    H = np.zeros(N)
     for k in range(20):
         U = rng.uniform(-8e-3, 8e-3, N)
         D = rng.uniform(-0.05, 0.05, N)
-        Y = m.plant_tick_batch(X, U, k * params.dt, p, D)
+        H0 = H.copy()
+        Y = m.plant_tick_batch(X, U, k * params.dt, p, D, H)
         for j in range(N):
-            assert np.array_equal(Y[j], m.plant_tick(X[j], U[j], k * params.dt, p, D[j]))
+            y, h = m.plant_tick_carry(X[j], U[j], k * params.dt, p, D[j], H0[j])
+            assert np.array_equal(Y[j], y) and H[j] == h
         X = Y
 
 
@@ -447,3 +451,16 @@ def test_simulate_open_loop_callable_and_array_agree():
     U = 1e-3 * np.sin(10 * t[:-1])
     t2, X2 = simulate_open_loop(U, 0.3)
     assert np.array_equal(X, X2) and X.shape == (301, 4)
+
+
+def test_ktanh_is_tanh_to_a_few_ulp():
+    """The kernels' call-free tanh (``ktanh``: Pade below 0.5, doubling above, 1 from 19.1) against libm's,
+    densely over both branches and the switch points, odd, and exactly 1 where tanh rounds to 1."""
+    x = np.concatenate([np.linspace(0.0, 25.0, 200_001), np.geomspace(1e-12, 25.0, 20_001),
+                        np.nextafter(0.5, [0.0, 1.0]), [0.5, 19.1, np.nextafter(19.1, 0.0), 1e300, np.inf]])
+    got = np.array([m.ktanh(v) for v in x])
+    want = np.tanh(x)
+    ulp = np.abs(got - want) / np.spacing(np.maximum(np.abs(want), np.finfo(float).tiny))
+    assert ulp.max() <= 6.0, (ulp.max(), x[np.argmax(ulp)])
+    assert np.array_equal(np.array([m.ktanh(-v) for v in x]), -got)
+    assert m.ktanh(20.0) == 1.0 and m.ktanh(-np.inf) == -1.0 and math.isnan(m.ktanh(math.nan))

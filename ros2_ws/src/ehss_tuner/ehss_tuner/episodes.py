@@ -4,7 +4,8 @@ worker runs, and the errors every evaluator raises.
 - :class:`EpisodeSpec`: everything but the tuned gains (plant, reference, duration, rate, seed, delay).
 - :func:`validate_gains`, :func:`gain_matrix`, :func:`episode_gains`: the gains layout of a law.
 - :func:`score_batch`: gain rows -> objective of eq. (5.1) (+ metrics) through
-  ``ehss_controller.closed_loop.simulate_batch``.
+  ``ehss_controller.closed_loop.simulate_batch`` (traces), or, objective only, through the lane-parallel
+  ``ehss_controller.lanes.objective_lanes`` (no traces; the same objectives bit for bit).
 - :class:`ModelJob` and :func:`score_chunk_single_thread`: what a process-pool or Dask worker needs and
   runs; :func:`merge` and :func:`split_rows` cut a batch into chunks and join their results.
 - :class:`EpisodeError`, :class:`Cancelled`: raised by the model and the HIL evaluators alike.
@@ -111,9 +112,27 @@ def episode_gains(spec: EpisodeSpec, names: Sequence[str], values: Sequence[floa
             for g, v in zip(specs, row.tolist(), strict=True)}
 
 
-def score_batch(spec: EpisodeSpec, G: np.ndarray, objective_only: bool = False) -> dict[str, np.ndarray]:
-    """Simulate the episodes of gain rows ``G`` (m, G) and return objective + metrics arrays (m,)
-    (``objective_only``: just ``objective`` and ``diverged``, ~10x cheaper scoring for the optimiser)."""
+#: the objective-only evaluators: 'lanes' (``objective_lanes``, the default) and 'scalar' (the trace path,
+#: the baseline the benchmark measures it against); their objectives are the same bits
+KERNELS = ('lanes', 'scalar')
+
+
+def score_batch(spec: EpisodeSpec, G: np.ndarray, objective_only: bool = False,
+                kernel: str = 'lanes') -> dict[str, np.ndarray]:
+    """Simulate the episodes of gain rows ``G`` (m, G) and return objective + metrics arrays (m,).
+
+    ``objective_only``: just ``objective`` and ``diverged``, for the optimiser; with ``kernel='lanes'``
+    computed lane-parallel inside the kernel (``ehss_controller.lanes.objective_lanes``: no traces),
+    with ``'scalar'`` from ``simulate_batch``'s traces; the same numbers bit for bit."""
+    if kernel not in KERNELS:
+        raise ValueError(f'kernel must be one of {KERNELS} (got {kernel!r})')
+    if objective_only and kernel == 'lanes':
+        from ehss_controller.lanes import objective_lanes
+        r = objective_lanes(spec.law, np.ascontiguousarray(G, dtype=float), spec.resolved_plant(),
+                            spec.reference or None, spec.duration, spec.control_rate_hz,
+                            spec.scenario_seed(), command_delay_ticks=spec.command_delay_ticks,
+                            gamma1=spec.gamma1, gamma2=spec.gamma2)
+        return {'objective': r['objective'], 'diverged': r['diverged']}
     from ehss_controller.closed_loop import simulate_batch
     tr = simulate_batch(spec.law, np.ascontiguousarray(G, dtype=float), spec.resolved_plant(),
                         spec.reference or None, spec.duration, spec.control_rate_hz, spec.scenario_seed(),
@@ -134,6 +153,7 @@ class ModelJob:
 
     spec: EpisodeSpec
     names: list[str]
+    kernel: str = 'lanes'     # the objective-only evaluator (score_batch's ``kernel``)
     #: ModelJob objects pickled in this process (the tuner's side: how often the job was sent) and
     #: unpickled (a Dask worker's side: how often it arrived)
     dumps: ClassVar[int] = 0
@@ -150,7 +170,7 @@ class ModelJob:
     def score(self, X: np.ndarray, objective_only: bool = False) -> dict[str, np.ndarray]:
         """Objective (+ metrics) of the candidate rows X (natural units of ``names``)."""
         G = gain_matrix(self.spec.law, self.names, X, self.spec.base_gains)
-        return score_batch(self.spec, G, objective_only)
+        return score_batch(self.spec, G, objective_only, self.kernel)
 
 
 def _single_thread() -> None:

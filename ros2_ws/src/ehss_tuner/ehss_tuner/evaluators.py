@@ -27,6 +27,7 @@ import numpy as np
 from ehss_controller.objective import METRIC_NAMES, metrics
 
 from .episodes import (
+    KERNELS,
     Cancelled,
     EpisodeSpec,
     ModelJob,
@@ -53,14 +54,17 @@ class ModelEvaluator:
     ``workers``: pool size (default: CPU count); ``dask``: address string or a ``distributed.Client``;
     ``cancel()``: checked between chunks (raises :class:`Cancelled`); ``log(text)``: where notes go (Dask
     worker losses); ``dask_timeout``: seconds to reach the scheduler and see a worker.  ``lost`` lists the
-    Dask workers lost during the run.
+    Dask workers lost during the run. ``kernel``: the objective-only evaluator, 'lanes' (lane-parallel,
+    no traces; default) or 'scalar' (the trace path); the same objectives bit for bit.
     """
 
     def __init__(self, names: Sequence[str], spec: EpisodeSpec | None = None, *, parallel: str = 'threads',
                  workers: int | None = None, dask=None, cancel: Callable[[], bool] | None = None,
                  log: Callable[[str], None] | None = None, chunk_bytes: int = CHUNK_BYTES,
-                 dask_timeout: float = 10.0) -> None:
+                 dask_timeout: float = 10.0, kernel: str = 'lanes') -> None:
         self.spec = spec or EpisodeSpec()
+        if kernel not in KERNELS:
+            raise ValueError(f'kernel must be one of {KERNELS} (got {kernel!r})')
         why = validate_gains(self.spec.law, list(names))
         if why:
             raise ValueError(why)
@@ -69,7 +73,7 @@ class ModelEvaluator:
         if not (self.spec.duration > 0 and math.isfinite(self.spec.duration)):
             raise ValueError(f'duration must be > 0 (got {self.spec.duration})')
         self.names = list(names)
-        self.job = ModelJob(self.spec, self.names)
+        self.job = ModelJob(self.spec, self.names, kernel)
         self.parallel = parallel
         self.workers = int(workers or os.cpu_count() or 1)
         self.cancel = cancel or (lambda: False)
@@ -99,7 +103,7 @@ class ModelEvaluator:
         if m == 0:
             return {k: np.empty(0) for k in ('objective', *METRIC_NAMES, 'diverged')}
         if self._dask is not None:
-            out = self._dask.evaluate(X, objective_only, self.chunk_rows)
+            out = self._dask.evaluate(X, objective_only, -(-m // self._chunks(X, objective_only)))
         elif self.parallel == 'processes' and self.workers > 1 and m > 1:
             out = self._processes(X, objective_only)
         else:
@@ -108,9 +112,16 @@ class ModelEvaluator:
         self.last = out
         return out
 
+    def _chunks(self, X: np.ndarray, objective_only: bool) -> int:
+        """How many chunks X goes in: by the trace memory of a chunk, except for the lane-parallel
+        objective-only path, which writes no traces (one chunk: its lanes spread over the threads)."""
+        if objective_only and self.job.kernel == 'lanes':
+            return 1
+        return -(-X.shape[0] // self.chunk_rows)
+
     def _threads(self, X: np.ndarray, objective_only: bool) -> dict[str, np.ndarray]:
         parts = []
-        for c in split_rows(X, -(-X.shape[0] // self.chunk_rows)):
+        for c in split_rows(X, self._chunks(X, objective_only)):
             if self.cancel():
                 raise Cancelled('cancelled')
             parts.append(self.job.score(c, objective_only))
@@ -122,7 +133,7 @@ class ModelEvaluator:
             # spawn, not fork: numba's thread pool (used by the prange kernel) is not fork-safe
             self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context('spawn'),
                                              initializer=_single_thread)
-        n = max(self.workers, -(-X.shape[0] // self.chunk_rows))
+        n = max(self.workers, self._chunks(X, objective_only))
         futs = [self._pool.submit(score_chunk_single_thread, self.job, c, objective_only)
                 for c in split_rows(X, n)]
         parts = []

@@ -179,6 +179,7 @@ def count_ticks(law: str, gains, plant, duration: float = 20.0, seed: int = 0, t
     dt = Counted(plant.dt)
     out = {'law': [], 'plant': [], 'attempts': [], 'pos': []}
     meas = np.empty(3, dtype=object)
+    h = Counted(0.0)   # the carried step (step-size carry-over), fresh at the start as in the kernel
     for i in range(int(ticks)):
         reset()
         xa = np.array(x, dtype=object)
@@ -187,8 +188,9 @@ def count_ticks(law: str, gains, plant, duration: float = 20.0, seed: int = 0, t
         out['law'].append(Counter(COUNTS))
         out['pos'].append(float(meas[0]))
         reset()
-        *x, a, _, _ = k['advance'](*x, u, Counted(i * plant.dt), dt, p, Counted(D[0, i % D.shape[1]]))
+        *x, a, _, _, h = k['advance'](*x, u, Counted(i * plant.dt), dt, p, Counted(D[0, i % D.shape[1]]), h)
         x = [Counted(v) for v in x]
+        h = Counted(h)
         out['plant'].append(Counter(COUNTS))
         out['attempts'].append(int(a))
     reset()

@@ -60,7 +60,8 @@ def test_replica_runs_the_closed_loop_kernels_and_counts_a_tick():
     assert c['attempts'] == att[:n].tolist()  # the replica's integrator takes the kernel's steps
     fixed, per = flops.per_attempt(c['plant'], c['attempts'])
     # one Dormand-Prince attempt: 6 right-hand sides + the stage sums + the error norm -- hundreds of flops
-    assert 300 < per < 700 and fixed < per
+    # (the call-free ktanh of the contact and damping terms is ~30 of them per right-hand side)
+    assert 300 < per < 1000 and fixed < per
     law = [flops.flops(x) for x in c['law']]
     assert 50 < min(law) and max(law) < 300
     w = flops.tick_work('backstepping', g, plant, duration=0.2, ticks=20)
