@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -23,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daskutil import Cluster
 from ehss_tuner.abc import ABC
 from ehss_tuner.episodes import EpisodeError, EpisodeSpec, ModelJob
 from ehss_tuner.evaluators import ModelEvaluator
-from rosutil import ManagedProcess, ros_env
 
 NAMES = ['lambda', 'gamma1']
 LOWER, UPPER = [9.0, 1e-10], [16.0, 1e-7]
@@ -36,40 +35,6 @@ SPEC = EpisodeSpec(law='backstepping', duration=10.0, seed=4)
 
 def _optimiser() -> ABC:
     return ABC(LOWER, UPPER, seed=11, colony_size=20, max_cycles=3, log_scale=[False, True])
-
-
-def _dask_exe() -> str:
-    exe = Path(sys.executable).parent / 'dask'
-    return str(exe) if exe.exists() else shutil.which('dask')
-
-
-class Cluster:
-    """A scheduler and its workers, each a separate process."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-        self.env = ros_env({'PYTHONUNBUFFERED': '1'})
-        sfile = folder / 'scheduler.json'
-        self.scheduler = ManagedProcess([_dask_exe(), 'scheduler', '--host', '127.0.0.1', '--port', '0',
-                                         '--no-dashboard', '--scheduler-file', str(sfile),
-                                         '--idle-timeout', '600'], self.env, folder / 'scheduler.log', 300)
-        end = time.monotonic() + 60
-        while not sfile.exists() and time.monotonic() < end:
-            time.sleep(0.1)
-        self.address = json.loads(sfile.read_text())['address']
-        self.workers: list[ManagedProcess] = []
-
-    def add_worker(self) -> ManagedProcess:
-        i = len(self.workers)
-        argv = [_dask_exe(), 'worker', self.address, '--nthreads', '1', '--no-nanny', '--no-dashboard',
-                '--host', '127.0.0.1', '--name', f'w{i}', '--death-timeout', '60']
-        w = ManagedProcess(argv, self.env, self.folder / f'worker{i}.log', 300)
-        self.workers.append(w)
-        return w
-
-    def stop(self) -> None:
-        for p in [*self.workers, self.scheduler]:
-            p.stop(grace=5)
 
 
 @pytest.fixture(scope='module')

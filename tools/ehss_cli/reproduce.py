@@ -1,7 +1,7 @@
 """`tools/ehss reproduce`: rerun the paper's study on the HIL lab; report under docs/results/.
 
 The pipeline is ``ehss_lab.reproduce``; this module parses the options and hands it the plot tool's
-report function.
+report and convergence-figure functions.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ehss_cli.plot import make_report
+    from ehss_cli.plot import make_report, plot_convergence
     from ehss_lab import reproduce
 
-    return reproduce.run(args, make_report)
+    return reproduce.run(args, make_report, plot_convergence)

@@ -1,29 +1,38 @@
 """Reproduce the paper's study on the HIL lab and write a report under docs/results/.
 
-Stages (each prints progress; every number lands in docs/results/results.json):
+Stages (every number lands in docs/results/results.json):
 
 1. **Table 2** — eight ABC runs (seeds 1..8) of the gains (lambda, gamma1) of the paper's law
    (``backstepping_paper`` with the lab's re-read options) on the paper's settings
    (``ehss_controller.experiments.TABLE2``: colony 50, 100 cycles, 9 <= lambda <= 16,
    1e-10 <= gamma1 <= 1e-7, G1 = G2 = 1, F_max = 10, step 0.2 m with d = 0.1 m/s, 20 s at 1 kHz), with
    canonical ABC (phi in [-1, 1]) and with the paper's phi in [0, 1]; model evaluator (the plant and
-   control-law kernels the nodes run).
+   control-law kernels the nodes run). Each run keeps its per-cycle history (the convergence figure).
 2. **Tuning per reference** — one canonical ABC run (seed 1) per reference for the paper's law (the step
    0.2 m reuses the best Table 2 run) and for the 1 kHz law ``backstepping_dt``.
-3. **HIL episodes** — for every reference x ``CONTROLLERS`` (the paper's law untuned and ABC-tuned, the
-   lab's adaptive backstepping, SMC, PID, the 1 kHz law ABC-tuned): one lockstep episode over ROS (plant
-   and controller nodes as separate processes), recorded to a rosbag2/MCAP bag, plotted in the style of
-   the paper's figures 5-10.
-4. **Report** — docs/results/README.md: Table 2 next to the paper's values, the per-reference table,
-   the figures, and what the lab measures for each claim of the paper's section 5.
+3. **Final runs** — for every reference x ``CONTROLLERS`` (the paper's law untuned and ABC-tuned, the
+   lab's adaptive backstepping, SMC, PID, the 1 kHz law ABC-tuned): one episode on the model, then one
+   lockstep HIL episode over ROS (plant and controller nodes as separate processes), recorded to a
+   rosbag2/MCAP bag, plotted in the style of the paper's figures 5-10 (full run and transient).
+4. **Report** — docs/results/README.md: Table 2 next to the paper's values, the ABC convergence figure,
+   the per-reference table, the figures, and what the lab measures for each claim of the paper's
+   section 5; results.json records the fingerprint of the code that made it (``ehss_lab.fingerprint``).
 
-Usage: tools/ehss reproduce [--quick] [--out DIR] (see --help). The figures come from the caller's
-``make_report(bags, labels, png, title)`` (the plot tool's), passed to ``main``.
+The runs of stages 1-3 are independent units (``ehss_lab.runs``): each finished run's result is stored
+under ``OUT/runs/`` with a key of its inputs and the code's fingerprint, so ``--resume`` continues an
+interrupted reproduction with the same numbers; ``--dask tcp://HOST:PORT`` sends the ABC runs and the
+model episodes to a Dask cluster (same numbers); the HIL episodes share one rig and run here. One
+overall progress line (stage, runs done / total, ETA) is printed.
+
+Usage: tools/ehss reproduce [--quick | budget options] [--resume] [--dask ADDR] [--out DIR] (see
+--help). The figures come from the caller's ``make_report(bags, labels, png, title)`` and
+``plot_convergence(series, png, title)`` (the plot tool's), passed to ``main``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -35,9 +44,14 @@ from pathlib import Path
 from ehss_controller import experiments
 from ehss_controller.laws import DEFAULT_CURRENT_LIMIT, PAPER_REREAD
 from ehss_lab import runtime
+from ehss_lab.runs import DaskRuns, Progress, Run, Store, write_json_atomic
 
 #: make_report(bags, labels, png, title) -> (png, rows with 'score'): the plot tool's report function
 MakeReport = Callable[..., tuple]
+#: plot_convergence(series, png, title) -> png; series = [(variant, seed, evaluations, best objective)]
+PlotConvergence = Callable[..., Path]
+#: the ABC convergence figure of the report
+CONVERGENCE_PNG = 'fig_abc_convergence.png'
 
 #: the paper's four experiments (ehss_controller.experiments): reference spec and constant velocity d [m/s]
 REFERENCES: dict[str, tuple[str, float]] = {k: (e.reference_text, e.disturbance)
@@ -78,6 +92,10 @@ class Settings:
 
 QUICK = Settings(colony=10, cycles=3, seeds=(1, 2), duration=4.0, tune_cycles=3, dt_cycles=2)
 
+#: keys of results.json that differ between two runs of the same inputs (time, machine, how it ran);
+#: everything else is the same bit for bit, however the run was split (``--resume``, ``--dask``)
+VOLATILE_KEYS = frozenset({'date', 'wall_s', 'machine', 'run'})
+
 
 def log(msg: str) -> None:
     print(f'[reproduce {time.strftime("%H:%M:%S")}] {msg}', flush=True)
@@ -110,9 +128,20 @@ def tunable(law: str) -> tuple[list[str], list[float], list[float], list[bool]]:
     return names, lo, hi, logs
 
 
+def history_of(res) -> dict[str, list]:
+    """Per-cycle ABC history of an ABCResult as columns: cycle, evaluations, best objective and point,
+    mean objective of the food sources, scouts (what the convergence figure plots)."""
+    h = res.history
+    return {'cycle': [r.cycle for r in h], 'evaluations': [r.evaluations for r in h],
+            'best_f': [float(r.best_f) for r in h], 'best_x': [[float(v) for v in r.best_x] for r in h],
+            'mean_f': [float(r.mean_f) for r in h], 'scouts': [r.scouts for r in h]}
+
+
 def run_abc(names, lower, upper, log_scale, spec, *, seed: int, colony: int, cycles: int,
-            phi_paper: bool = False, label: str = '') -> dict:
-    """One ABC run on the model evaluator; returns best gains, objective, evaluations, wall time."""
+            phi_paper: bool = False, label: str = '',
+            advance: Callable[[float], None] | None = None) -> dict:
+    """One ABC run on the model evaluator; returns best gains, objective, evaluations, the per-cycle
+    history and the wall time. ``advance(fraction)`` is told after every cycle how far the run is."""
     from ehss_tuner.abc import ABC
     from ehss_tuner.evaluators import ModelEvaluator
 
@@ -121,57 +150,168 @@ def run_abc(names, lower, upper, log_scale, spec, *, seed: int, colony: int, cyc
               phi_paper=phi_paper)
 
     def progress(rec) -> None:
-        if rec.cycle % max(1, cycles // 5) == 0 or rec.cycle == cycles:
-            log(f'  {label} cycle {rec.cycle}/{cycles}: best {rec.best_f:.6g} ({rec.evaluations} evals)')
+        if advance is not None:
+            advance(rec.cycle / cycles)
 
     with ModelEvaluator(names, spec) as ev:
         res = opt.run(ev, callback=progress)
     return {'seed': seed, 'phi_paper': phi_paper, 'objective': float(res.f),
             'gains': dict(zip(names, [float(v) for v in res.x], strict=True)),
             'evaluations': int(res.evaluations), 'cycles': int(res.cycles),
-            'wall_s': time.perf_counter() - t0, 'stop_reason': res.stop_reason}
+            'wall_s': time.perf_counter() - t0, 'stop_reason': res.stop_reason, 'history': history_of(res)}
 
 
-def table2(st: Settings) -> dict:
-    """Stage 1: eight seeds x {canonical, paper phi} on the paper's step experiment."""
+# ----------------------------------------------------------------------------------- the runs
+def _abc_run(stage: str, name: str, law: str, names, lower, upper, log_scale, experiment: str, base: dict,
+             seed: int, colony: int, cycles: int, duration: float, phi_paper: bool = False) -> Run:
+    inputs = {'law': law, 'names': list(names), 'lower': [float(v) for v in lower],
+              'upper': [float(v) for v in upper], 'log_scale': [bool(v) for v in log_scale],
+              'experiment': experiment, 'base_gains': {k: float(v) for k, v in base.items()},
+              'duration': float(duration), 'episode_seed': 0, 'seed': int(seed), 'colony': int(colony),
+              'cycles': int(cycles), 'phi_paper': bool(phi_paper)}
+    return Run(stage, name, 'abc', inputs, work=(colony // 2 + cycles * colony) * duration)
+
+
+def abc_runs(st: Settings) -> list[Run]:
+    """Stages 1 and 2: the Table 2 runs (seeds x {canonical, paper phi}) and the per-reference tunes (the
+    paper's law on every reference but the 0.2 m step, which reuses the best Table 2 run; backstepping_dt
+    on every reference). All independent of each other."""
     from ehss_controller import laws
 
     base = dict(zip(laws.gain_names(BSC_LAW), laws.gain_vector(BSC_LAW, TABLE2.base_gains).tolist(),
                     strict=True))
-    spec = spec_for(BSC_LAW, TABLE2.experiment, st.duration, base)
-    out = {}
+    runs = []
     for variant, phi_paper in (('canonical', False), ('paper_phi', True)):
-        runs = []
         for s in st.seeds:
-            log(f'Table 2 [{variant}] seed {s}')
-            runs.append(run_abc(BSC_NAMES, BSC_LOWER, BSC_UPPER, BSC_LOG, spec, seed=s, colony=st.colony,
-                                cycles=st.cycles, phi_paper=phi_paper, label=f'{variant} s{s}'))
-        out[variant] = runs
-    return out
+            runs.append(_abc_run('table2', f'{variant}_s{s}', BSC_LAW, BSC_NAMES, BSC_LOWER, BSC_UPPER,
+                                 BSC_LOG, TABLE2.experiment, base, s, st.colony, st.cycles, st.duration,
+                                 phi_paper))
+    for key in REFERENCES:
+        if key != TABLE2.experiment:
+            runs.append(_abc_run('tune', f'backstepping_paper_{key}', BSC_LAW, BSC_NAMES, BSC_LOWER,
+                                 BSC_UPPER, BSC_LOG, key, base, 1, st.colony, st.tune_cycles, st.duration))
+        if 'backstepping_dt' in laws.GAIN_TABLE:
+            names, lo, hi, logs = tunable('backstepping_dt')
+            runs.append(_abc_run('tune', f'backstepping_dt_{key}', 'backstepping_dt', names, lo, hi, logs,
+                                 key, {}, 1, st.colony, st.dt_cycles, st.duration))
+    return runs
 
 
-def tune_references(st: Settings, t2: dict) -> dict:
-    """Stage 2: tuned gains per reference for the paper's law (ABC, canonical, seed 1) and backstepping_dt
-    (the result keeps the key 'backstepping' for the paper's law, as in earlier results.json files)."""
+def final_runs(st: Settings, tuned: dict | None, kind: str) -> list[Run]:
+    """Stage 3: one episode per reference x controller (``kind`` 'model' or 'hil'); with ``tuned`` None
+    the runs have no inputs yet (placeholders that count for the progress line)."""
+    runs = []
+    for key in REFERENCES:
+        rows = controllers_for(key, tuned) if tuned is not None else [(lab, '', {}) for lab in labels_for()]
+        for label, law, gains in rows:
+            inputs = {} if tuned is None else {
+                'law': law, 'experiment': key, 'gains': {k: float(v) for k, v in gains.items()},
+                'duration': float(st.duration), 'seed': 1}
+            runs.append(Run(kind, f'{key}_{label.replace("+", "_")}', kind, inputs, work=st.duration))
+    return runs
+
+
+def labels_for() -> list[str]:
+    """Labels of the final runs of a reference (CONTROLLERS, without backstepping_dt if absent)."""
+    from ehss_controller import laws
+
+    return [lab for lab, (law, _) in CONTROLLERS.items() if law in laws.GAIN_TABLE]
+
+
+def execute(kind: str, inputs: dict, advance: Callable[[float], None] | None = None) -> dict:
+    """Compute one run from its inputs (in-process, or on a Dask worker through :func:`remote`)."""
+    if kind == 'abc':
+        spec = spec_for(inputs['law'], inputs['experiment'], inputs['duration'], inputs['base_gains'],
+                        seed=inputs['episode_seed'])
+        return run_abc(inputs['names'], inputs['lower'], inputs['upper'], inputs['log_scale'], spec,
+                       seed=inputs['seed'], colony=inputs['colony'], cycles=inputs['cycles'],
+                       phi_paper=inputs['phi_paper'], advance=advance)
+    if kind == 'model':
+        from ehss_tuner.evaluators import ModelEvaluator
+
+        spec = spec_for(inputs['law'], inputs['experiment'], inputs['duration'], inputs['gains'],
+                        seed=inputs['seed'])
+        with ModelEvaluator([], spec) as ev:
+            _, m = ev.episode([])
+        return m
+    raise ValueError(f'no in-process executor for runs of kind {kind!r}')
+
+
+def remote(kind: str, inputs: dict) -> tuple[dict, str]:
+    """Dask task of one run: one numba thread (one task per worker thread), then :func:`execute`;
+    returns the result and the name of the worker that computed it."""
+    import numba
+    from distributed import get_worker
+
+    numba.set_num_threads(1)
+    return execute(kind, inputs), str(get_worker().name)
+
+
+class Runner:
+    """Runs the independent runs: stored results first (``--resume``), the rest in-process or on Dask;
+    every finished result is stored at once and counted on the progress line."""
+
+    def __init__(self, store: Store, progress: Progress, dask: DaskRuns | None = None) -> None:
+        self.store, self.progress, self.dask = store, progress, dask
+        self.resumed = 0
+        self.computed = 0
+
+    def run_all(self, runs: list[Run], *, local: Callable[[Run, Callable[[float], None]], dict] | None = None,
+                usable: Callable[[Run, dict], bool] | None = None) -> dict[str, dict]:
+        """Results of ``runs`` by 'STAGE/NAME'. ``local(run, advance)`` computes a run in-process instead
+        of :func:`execute` (and never on Dask: the HIL episodes); a stored result counts only if
+        ``usable(run, result)``."""
+        out: dict[tuple[str, str], dict] = {}
+        todo = []
+        for r in runs:
+            got = self.store.get(r)
+            if got is not None and (usable is None or usable(r, got)):
+                out[(r.stage, r.name)] = got
+                self.resumed += 1
+                self.progress.finish(r, resumed=True)
+            else:
+                todo.append(r)
+
+        def done(r: Run, result: dict, where: str = 'local') -> None:
+            self.store.put(r, result, where)
+            out[(r.stage, r.name)] = result
+            self.computed += 1
+            self.progress.finish(r)
+
+        if self.dask is not None and todo and local is None:
+            for r in todo:
+                self.progress.start(r)
+            self.dask.map(remote, todo, on_done=lambda r, v: done(r, *v), idle=self.progress.render)
+        else:
+            for r in todo:
+                self.progress.start(r)
+                advance = lambda f, r=r: self.progress.advance(r, f)  # noqa: E731
+                done(r, local(r, advance) if local is not None else execute(r.kind, r.inputs, advance))
+        return {f'{stage}/{name}': v for (stage, name), v in out.items()}
+
+
+def table2(st: Settings, results: dict[str, dict]) -> dict:
+    """Stage 1's results: {variant: [runs by seed]}."""
+    return {variant: [results[f'table2/{variant}_s{s}'] for s in st.seeds]
+            for variant in ('canonical', 'paper_phi')}
+
+
+def tune_references(st: Settings, t2: dict, results: dict[str, dict]) -> dict:
+    """Stage 2's results: tuned gains per reference for the paper's law (ABC, canonical, seed 1) and
+    backstepping_dt (the result keeps the key 'backstepping' for the paper's law, as in earlier
+    results.json files)."""
     from ehss_controller import laws
 
     tuned: dict[str, dict] = {}
     best_step = min(t2['canonical'], key=lambda r: r['objective'])
     for key in REFERENCES:
         tuned[key] = {}
-        if key == 'step_0.2':
+        if key == TABLE2.experiment:
             tuned[key]['backstepping'] = {**best_step, 'source': 'best Table 2 run (canonical ABC)'}
         else:
-            log(f"tuning the paper's law on {key}")
-            spec = spec_for(BSC_LAW, key, st.duration, TABLE2.base_gains)
-            tuned[key]['backstepping'] = run_abc(BSC_NAMES, BSC_LOWER, BSC_UPPER, BSC_LOG, spec, seed=1,
-                                                 colony=st.colony, cycles=st.tune_cycles, label=key)
+            tuned[key]['backstepping'] = results[f'tune/backstepping_paper_{key}']
         if 'backstepping_dt' in laws.GAIN_TABLE:
-            names, lo, hi, logs = tunable('backstepping_dt')
-            log(f'tuning backstepping_dt on {key} ({len(names)} gains)')
-            spec = spec_for('backstepping_dt', key, st.duration)
-            tuned[key]['backstepping_dt'] = run_abc(names, lo, hi, logs, spec, seed=1, colony=st.colony,
-                                                    cycles=st.dt_cycles, label=f'bsc-dt {key}')
+            tuned[key]['backstepping_dt'] = results[f'tune/backstepping_dt_{key}']
     return tuned
 
 
@@ -249,41 +389,56 @@ def plot_reference(out: Path, key: str, runs: dict, make_report: MakeReport) -> 
     runs['figure'] = png.name
 
 
-def hil_runs(st: Settings, tuned: dict, out: Path, make_report: MakeReport) -> dict:
-    """Stage 3: every final run as a lockstep HIL episode, recorded and plotted per reference."""
+def hil_runs(st: Settings, tuned: dict, out: Path, make_report: MakeReport, runner: Runner) -> dict:
+    """Stage 3: every final run as a lockstep HIL episode, recorded and plotted per reference. The
+    episodes share one rig, so they run here one after the other (never on Dask); each finished
+    episode's result is stored, and ``--resume`` reuses it while its bag is still on disk."""
+    import shutil
+
     root = runtime.repo_root()
-    results: dict[str, dict] = {}
-    rig = Rig(out)
+    rig: Rig | None = None
+
+    def bag_of(r: Run) -> Path:
+        return out / 'bags' / r.name
+
+    def rel(p: Path) -> str:
+        return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+
+    def episode(r: Run, advance) -> dict:
+        nonlocal rig
+        if rig is None:
+            rig = Rig(out)
+        bag = bag_of(r)
+        if bag.exists():
+            shutil.rmtree(bag)
+        i = r.inputs
+        m = rig.episode(i['experiment'], i['law'], i['gains'], i['duration'], bag)
+        return {'law': i['law'], 'gains': i['gains'], 'hil': m, 'bag': rel(bag)}
+
+    def usable(r: Run, result: dict) -> bool:
+        b = Path(result.get('bag', ''))
+        return bag_of(r).exists() and (b if b.is_absolute() else root / b) == bag_of(r)
+
+    runs = final_runs(st, tuned, 'hil')
     try:
-        for key in REFERENCES:
-            results[key] = {}
-            for label, law, gains in controllers_for(key, tuned):
-                bag = out / 'bags' / f'{key}_{label.replace("+", "_")}'
-                if bag.exists():
-                    import shutil
-                    shutil.rmtree(bag)
-                log(f'HIL episode {key} / {label} ({law})')
-                m = rig.episode(key, law, gains, st.duration, bag)
-                results[key][label] = {'law': law, 'gains': gains, 'hil': m, 'bag': str(bag.relative_to(root))
-                                       if bag.is_relative_to(root) else str(bag)}
-            plot_reference(out, key, results[key], make_report)
+        done = runner.run_all(runs, local=episode, usable=usable)
     finally:
-        rig.close()
+        if rig is not None:
+            rig.close()
+    results: dict[str, dict] = {}
+    for key in REFERENCES:
+        results[key] = {}
+        for label, _, _ in controllers_for(key, tuned):
+            results[key][label] = dict(done[f'hil/{key}_{label.replace("+", "_")}'])
+        plot_reference(out, key, results[key], make_report)
     return results
 
 
-def model_runs(st: Settings, tuned: dict) -> dict:
+def model_runs(st: Settings, tuned: dict, runner: Runner) -> dict:
     """The same final runs on the in-process model (to compare with HIL: they must agree)."""
-    from ehss_tuner.evaluators import ModelEvaluator
-
-    out: dict[str, dict] = {}
-    for key in REFERENCES:
-        out[key] = {}
-        for label, law, gains in controllers_for(key, tuned):
-            with ModelEvaluator([], spec_for(law, key, st.duration, gains, seed=1)) as ev:
-                _, m = ev.episode([])
-            out[key][label] = m
-    return out
+    done = runner.run_all(final_runs(st, tuned, 'model'))
+    return {key: {label: done[f'model/{key}_{label.replace("+", "_")}'] for label, _, _ in
+                  controllers_for(key, tuned)} for key in REFERENCES}
 
 
 def machine() -> dict:
@@ -477,6 +632,40 @@ def variant_check(hil: dict) -> list[dict]:
     return rows
 
 
+def _convergence_lines(data: dict) -> list[str]:
+    """The report's ABC convergence paragraph (none without the figure)."""
+    import numpy as np
+
+    conv = data.get('figures', {}).get('convergence')
+    if not conv:
+        return []
+    t2 = data['table2']
+    parts = []
+    for variant, what in (('canonical', 'phi in [-1, 1]'), ('paper_phi', 'phi in [0, 1]')):
+        evs = [evaluations_to_within(r['history'], CONVERGED_REL) for r in t2[variant] if r.get('history')]
+        evs = [e for e in evs if e is not None]
+        if evs:
+            parts.append(f'{what}: median {np.median(evs):.0f} evaluations ({min(evs)} .. {max(evs)})')
+    n = len(t2['canonical']) + len(t2['paper_phi'])
+    return ['### ABC convergence\n', f'![ABC convergence of the Table 2 runs]({conv})\n',
+            'Best objective so far against episodes evaluated, one line per seed and phi rule (left: the '
+            f'level; right: the distance to the best objective of all {n} runs, log scale). Evaluations '
+            f'until a run is within {CONVERGED_REL:.1%} of its own final best: ' + '; '.join(parts) + '.\n']
+
+
+def _fingerprint_lines(data: dict) -> list[str]:
+    """The report's line on the fingerprint of the code that made it (none for older results)."""
+    fp = data.get('fingerprint')
+    if not fp:
+        return []
+    v = fp['versions']
+    return [f"Made by plant kernel v{v['plant']}, closed loop v{v['closed_loop']}, laws "
+            + ', '.join(f'{law} v{n}' for law, n in v['laws'].items())
+            + '; the fingerprint in `results.json` (kernel versions, parameter defaults, a numeric probe of '
+            'the kernels) is compared with the present code by `ros2_ws/src/ehss_lab/test/'
+            'test_lab_fingerprint.py`, which fails, naming what changed, once this report is stale.\n']
+
+
 def write_report(out: Path, data: dict) -> Path:
     """docs/results/README.md from the results dictionary."""
     import numpy as np
@@ -484,9 +673,10 @@ def write_report(out: Path, data: dict) -> Path:
     L: list[str] = []
     L.append('# Reproduction of Akinrinde, Ayinde & El-Ferik (2024) on the ehss-hil lab\n')
     lim = data['settings'].get('current_limit', DEFAULT_CURRENT_LIMIT)
+    opts = data.get('options', ' --quick' if data['quick'] else '')
     L.append(f'**Controller current limit {1e3 * lim:g} mA** (the paper states none; docs/paper-notes.md, '
              '"The current limit", repeats the comparison at 10, 20, 30 and 50 mA: the headline results '
-             f"depend on it). Generated by `tools/ehss reproduce{' --quick' if data['quick'] else ''}` on "
+             f"depend on it). Generated by `tools/ehss reproduce{opts}` on "
              f"{data['date']} in {data['wall_s'] / 60:.1f} min. Machine: {data['machine']['cpu']}, "
              f"{data['machine']['cpus']} vCPU, Python {data['machine']['python']}, numpy "
              f"{data['machine']['numpy']}, numba {data['machine']['numba']}, commit "
@@ -534,6 +724,7 @@ def write_report(out: Path, data: dict) -> Path:
              f'units nor the current limit behind (5.1); here SI units and a {1e3 * lim:g} mA limit.'
              + (f' The optimum lies at the top of the lambda box ({lam:.2f} of 16), where the law rides '
                 'the current limit (claims below; docs/paper-notes.md, "Tuner").' if lam > 15 else '') + '\n')
+    L += _convergence_lines(data) + _fingerprint_lines(data)
     L.append('## Final runs (HIL, lockstep, 1 kHz)\n')
     for key in REFERENCES:
         res = data['hil'][key]
@@ -584,7 +775,36 @@ def write_report(out: Path, data: dict) -> Path:
     return path
 
 
-def report_only(out: Path, make_report: MakeReport) -> int:
+#: a run has converged when its best objective is within this share of its final best
+CONVERGED_REL = 1e-3
+
+
+def evaluations_to_within(history: dict, rel: float) -> int | None:
+    """Evaluations after which an ABC history's best objective stays within ``rel`` of its final best."""
+    best = history['best_f']
+    if not best:
+        return None
+    final = best[-1]
+    for ev, f in zip(history['evaluations'], best, strict=True):
+        if f - final <= rel * abs(final):
+            return int(ev)
+    return None
+
+
+def plot_convergence_figure(out: Path, data: dict, plot_convergence: PlotConvergence | None) -> None:
+    """The ABC convergence figure of Table 2 (best objective against evaluations, one line per seed and
+    phi variant) from the runs' histories; recorded in ``data['figures']``."""
+    t2 = data.get('table2', {})
+    series = [(variant, r['seed'], r['history']['evaluations'], r['history']['best_f'])
+              for variant in ('canonical', 'paper_phi') for r in t2.get(variant, []) if r.get('history')]
+    if plot_convergence is None or not series:
+        return
+    png = plot_convergence(series, out / CONVERGENCE_PNG,
+                           'ABC convergence on Table 2 (the paper\'s law, 0.2 m step, d = 0.1 m/s)')
+    data.setdefault('figures', {})['convergence'] = Path(png).name
+
+
+def report_only(out: Path, make_report: MakeReport, plot_convergence: PlotConvergence | None = None) -> int:
     """Rewrite the report from results.json; where the bags are still on disk, figures and scores are
     made again with the present code."""
     root = runtime.repo_root()
@@ -599,64 +819,186 @@ def report_only(out: Path, make_report: MakeReport) -> int:
             plot_reference(out, key, runs, make_report)
         else:
             log(f'{key}: bags missing, figure and scores kept as they are')
+    plot_convergence_figure(out, data, plot_convergence)
     data['claims'] = claims(data['hil'])
     data['variant'] = variant_check(data['hil'])
-    path.write_text(json.dumps(data, indent=1, default=float) + '\n')
+    write_json_atomic(path, data)
     log(f'report {write_report(out, data)} (from {path})')
     return 0
+
+
+def numbers(data: dict) -> dict:
+    """results.json without its VOLATILE_KEYS (at any depth): what two runs of the same inputs share bit
+    for bit, however they were split (``--resume``, ``--dask``)."""
+    if isinstance(data, dict):
+        return {k: numbers(v) for k, v in data.items() if k not in VOLATILE_KEYS}
+    if isinstance(data, list):
+        return [numbers(v) for v in data]
+    return data
+
+
+def check(out: Path) -> list[str]:
+    """Recompute what the report derives from OUT/results.json and compare; returns the problems ('' none):
+    the claims and the 1 kHz acceptance from the final runs, the tuned step gains from Table 2, each ABC
+    run's best against its history, and README.md from results.json."""
+    import tempfile
+
+    data = json.loads((out / 'results.json').read_text())
+    problems = []
+    if json.loads(json.dumps(claims(data['hil']))) != data['claims']:
+        problems.append('claims: results.json differs from the claims recomputed from its final runs')
+    if json.loads(json.dumps(variant_check(data['hil']))) != data['variant']:
+        problems.append('variant: results.json differs from the acceptance recomputed from its final runs')
+    best = min(data['table2']['canonical'], key=lambda r: r['objective'])
+    step = data['tuned'][TABLE2.experiment]['backstepping']
+    if step['gains'] != best['gains'] or step['objective'] != best['objective']:
+        problems.append('tuned step_0.2: not the best canonical Table 2 run')
+    for variant, rs in data['table2'].items():
+        for r in rs:
+            h = r.get('history')
+            if h and (h['best_f'][-1] != r['objective'] or h['evaluations'][-1] != r['evaluations']
+                      or h['best_x'][-1] != list(r['gains'].values())):
+                problems.append(f'table2 {variant} seed {r["seed"]}: best point is not its history\'s last')
+    with tempfile.TemporaryDirectory() as tmp:
+        written = write_report(Path(tmp), data).read_text()
+    if (out / 'README.md').read_text() != written:
+        problems.append('README.md is not the report of results.json (tools/ehss reproduce --report-only)')
+    return problems
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The options of ``tools/ehss reproduce``."""
     ap.add_argument('--quick', action='store_true',
                     help='tiny budget (colony 10, 3 cycles, 2 seeds, 4 s episodes): a smoke run')
+    budget = ap.add_argument_group('budget (override the full or --quick settings; for tests and trials)')
+    budget.add_argument('--colony', type=int, default=None, help='ABC colony size (full: 50)')
+    budget.add_argument('--cycles', type=int, default=None, help='ABC cycles of the Table 2 runs (full: 100)')
+    budget.add_argument('--seeds', type=int, default=None, help='Table 2 seeds 1..N (full: 8)')
+    budget.add_argument('--tune-cycles', type=int, default=None,
+                        help="ABC cycles of the per-reference tunes of the paper's law (full: 100)")
+    budget.add_argument('--dt-cycles', type=int, default=None,
+                        help='ABC cycles of the backstepping_dt tunes (full: 40)')
+    budget.add_argument('--duration', type=float, default=None, help='episode length [s] (full: 20)')
     ap.add_argument('--out', type=Path, default=None, help='report folder (default docs/results)')
+    ap.add_argument('--resume', action='store_true',
+                    help='reuse the finished runs stored under OUT/runs/ by an earlier (interrupted) run of '
+                         'the same inputs and code; gives the same numbers as an uninterrupted run')
+    ap.add_argument('--dask', metavar='tcp://HOST:PORT', default=None,
+                    help='run the independent ABC runs and model episodes on this Dask scheduler (same '
+                         'numbers as in-process); the HIL episodes stay here')
     ap.add_argument('--skip-hil', action='store_true', help='model runs only (no ROS episodes, no bags)')
     ap.add_argument('--report-only', action='store_true',
                     help='rewrite README.md from OUT/results.json (figures and scores again from the bags '
                          'that are still there)')
+    ap.add_argument('--check', action='store_true',
+                    help='recompute what the report derives from OUT/results.json and compare (exit 1 on a '
+                         'difference); also says whether the report is stale for the present code')
 
 
-def _hil_stage(st: Settings, data: dict, out: Path, make_report: MakeReport) -> dict:
+def settings_from(args: argparse.Namespace) -> Settings:
+    """The budget: full (Settings()) or QUICK, with the budget options' overrides."""
+    st = QUICK if args.quick else Settings()
+    changes = {k: getattr(args, k) for k in ('colony', 'cycles', 'tune_cycles', 'dt_cycles', 'duration')
+               if getattr(args, k, None) is not None}
+    if getattr(args, 'seeds', None) is not None:
+        changes['seeds'] = tuple(range(1, int(args.seeds) + 1))
+    return dataclasses.replace(st, **changes)
+
+
+def _options(args: argparse.Namespace) -> str:
+    """The budget options of the command line, as the report quotes them ('' for the full run)."""
+    opts = ' --quick' if args.quick else ''
+    for k in ('colony', 'cycles', 'seeds', 'tune_cycles', 'dt_cycles', 'duration'):
+        v = getattr(args, k, None)
+        if v is not None:
+            opts += f" --{k.replace('_', '-')} " + (f'{v:g}' if isinstance(v, float) else str(v))
+    return opts
+
+
+def _hil_stage(st: Settings, data: dict, out: Path, make_report: MakeReport, runner: Runner) -> dict:
     """Stage 3's HIL part on a ROS_DOMAIN_ID of the run's own (reserved unless the user exported one)."""
     runtime.apply_containment()
     domain = runtime.use_run_domain()
-    log(f'HIL episodes on ROS_DOMAIN_ID {domain.domain_id} ({domain.source})')
+    runner.progress.note(f'HIL episodes on ROS_DOMAIN_ID {domain.domain_id} ({domain.source})')
     try:
-        return hil_runs(st, data['tuned'], out, make_report)
+        return hil_runs(st, data['tuned'], out, make_report, runner)
     finally:
         if domain.lease is not None:
             domain.lease.release()
 
 
-def run(args: argparse.Namespace, make_report: MakeReport) -> int:
-    """Run the reproduction (or, with ``--report-only``, rewrite its report) into ``args.out``."""
+def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: PlotConvergence | None = None
+        ) -> int:
+    """Run the reproduction (or, with ``--report-only``, rewrite its report; with ``--check``, check it)
+    into ``args.out``."""
+    from ehss_lab import fingerprint
+
     out = args.out or runtime.repo_root() / 'docs' / 'results'
     if args.report_only:
-        return report_only(out, make_report)
-    st = QUICK if args.quick else Settings()
+        return report_only(out, make_report, plot_convergence)
+    if getattr(args, 'check', False):
+        problems = check(out)
+        data = json.loads((out / 'results.json').read_text())
+        stale = fingerprint.stale_message(data.get('fingerprint'), fingerprint.fingerprint(), str(out))
+        for p in problems:
+            print(f'reproduce --check: {p}', file=sys.stderr)
+        if stale:
+            print(f'reproduce --check: {stale}', file=sys.stderr)
+        verdict = 'consistent' if not problems else f'{len(problems)} problem(s)'
+        print(f'reproduce --check: {out}: {verdict}'
+              + ('; stale for the present code' if stale else '; made by the present code'))
+        return 1 if problems else 0
+    st = settings_from(args)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    data: dict = {'quick': args.quick, 'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
-                  'machine': machine(), 'settings': {**st.__dict__, 'seeds': list(st.seeds),
-                                                     'current_limit': DEFAULT_CURRENT_LIMIT}}
-    log(f'stage 1/4: Table 2 ({2 * len(st.seeds)} ABC runs)')
-    data['table2'] = table2(st)
-    log('stage 2/4: tuning per reference')
-    data['tuned'] = tune_references(st, data['table2'])
-    log('stage 3/4: final runs (model, then HIL)')
-    data['model'] = model_runs(st, data['tuned'])
-    if args.skip_hil:
-        data['hil'] = {k: {lab: {'hil': m, 'law': '', 'gains': {}} for lab, m in v.items()}
-                       for k, v in data['model'].items()}
-        for k in data['hil']:
-            data['hil'][k]['figure'] = ''
-    else:
-        data['hil'] = _hil_stage(st, data, out, make_report)
-    data['claims'] = claims(data['hil'])
-    data['variant'] = variant_check(data['hil'])
-    data['wall_s'] = time.perf_counter() - t0
-    (out / 'results.json').write_text(json.dumps(data, indent=1, default=float) + '\n')
-    report = write_report(out, data)
-    log(f'stage 4/4: report {report} ({data["wall_s"] / 60:.1f} min)')
+    fp = fingerprint.fingerprint()
+    store = Store(out / 'runs', fingerprint.digest(fp), resume=args.resume)
+    abc = abc_runs(st)
+    planned = abc + final_runs(st, None, 'model') + ([] if args.skip_hil else final_runs(st, None, 'hil'))
+    progress = Progress(planned)
+    dask = None
+    try:
+        if args.dask:
+            from ehss_tuner.episodes import EpisodeError
+            try:
+                dask = DaskRuns(args.dask)
+            except EpisodeError as exc:
+                print(f'reproduce: {exc}', file=sys.stderr)
+                return 2
+            progress.note(f'Dask scheduler {args.dask}: {dask.workers()} worker(s)')
+        runner = Runner(store, progress, dask)
+        data: dict = {'quick': args.quick, 'options': _options(args),
+                      'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
+                      'machine': machine(), 'settings': {**st.__dict__, 'seeds': list(st.seeds),
+                                                         'current_limit': DEFAULT_CURRENT_LIMIT},
+                      'fingerprint': fp}
+        progress.stage(f'stages 1-2/4: Table 2 and per-reference tunes ({len(abc)} ABC runs)')
+        results = runner.run_all(abc)
+        data['table2'] = table2(st, results)
+        data['tuned'] = tune_references(st, data['table2'], results)
+        progress.stage('stage 3/4: final runs on the model')
+        data['model'] = model_runs(st, data['tuned'], runner)
+        if args.skip_hil:
+            data['hil'] = {k: {lab: {'hil': m, 'law': '', 'gains': {}} for lab, m in v.items()}
+                           for k, v in data['model'].items()}
+            for k in data['hil']:
+                data['hil'][k]['figure'] = ''
+        else:
+            progress.stage('stage 3/4: final runs as lockstep HIL episodes')
+            data['hil'] = _hil_stage(st, data, out, make_report, runner)
+        progress.stage('stage 4/4: report')
+        plot_convergence_figure(out, data, plot_convergence)
+        data['claims'] = claims(data['hil'])
+        data['variant'] = variant_check(data['hil'])
+        data['run'] = {'resumed_runs': runner.resumed, 'computed_runs': runner.computed, 'dask': args.dask,
+                       'dask_workers': dask.workers() if dask is not None else 0}
+        data['wall_s'] = time.perf_counter() - t0
+        write_json_atomic(out / 'results.json', data)
+        report = write_report(out, data)
+        progress.note(f'report {report} ({data["wall_s"] / 60:.1f} min; {runner.computed} runs computed, '
+                      f'{runner.resumed} resumed)')
+    finally:
+        progress.close()
+        if dask is not None:
+            dask.close()
     return 0

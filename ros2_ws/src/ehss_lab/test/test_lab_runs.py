@@ -1,0 +1,125 @@
+"""ehss_lab.runs and the pure parts of the reproduction's run bookkeeping: run keys, the result store
+(atomic files, resume only on the same key), the progress line (in place on a terminal, a line every
+few seconds otherwise, ETA from the computed work), the budget options and the convergence measure."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+from pathlib import Path
+
+from ehss_lab import reproduce
+from ehss_lab.runs import WORK_WEIGHT, Progress, Run, Store
+
+
+class Clock:
+    """A settable clock (seconds) for the progress line."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _runs() -> list[Run]:
+    return [Run('table2', 'a', 'abc', {'seed': 1}, work=10.0),
+            Run('table2', 'b', 'abc', {'seed': 2}, work=10.0),
+            Run('hil', 'c', 'hil', {'x': 1}, work=1.0)]
+
+
+def test_run_key_depends_on_kind_inputs_and_code() -> None:
+    a = Run('table2', 'a', 'abc', {'seed': 1, 'colony': 4})
+    assert a.key('c1') == Run('other', 'name', 'abc', {'colony': 4, 'seed': 1}).key('c1')  # order-free
+    assert a.key('c1') != a.key('c2')
+    assert a.key('c1') != Run('table2', 'a', 'abc', {'seed': 2, 'colony': 4}).key('c1')
+    assert a.key('c1') != Run('table2', 'a', 'model', {'seed': 1, 'colony': 4}).key('c1')
+
+
+def test_store_resumes_only_matching_whole_files(tmp_path: Path) -> None:
+    run = Run('table2', 'canonical_s1', 'abc', {'seed': 1})
+    result = {'objective': 0.1 + 0.2, 'x': [1e-10 / 3], 'nan': float('nan')}
+    Store(tmp_path, 'code', resume=False).put(run, result)
+    assert [p.name for p in (tmp_path / 'table2').iterdir()] == ['canonical_s1.json']  # no temporary left
+    got = Store(tmp_path, 'code', resume=True).get(run)
+    assert got['objective'] == 0.1 + 0.2 and got['x'] == [1e-10 / 3] and got['nan'] != got['nan']
+    assert Store(tmp_path, 'code', resume=False).get(run) is None      # no --resume: computed again
+    assert Store(tmp_path, 'other code', resume=True).get(run) is None  # other code: computed again
+    assert Store(tmp_path, 'code', resume=True).get(Run('table2', 'canonical_s1', 'abc', {'seed': 2})) is None
+    (tmp_path / 'table2' / 'canonical_s1.json').write_text('{"key": ')  # a torn file is not a result
+    assert Store(tmp_path, 'code', resume=True).get(run) is None
+
+
+def test_progress_line_counts_runs_work_and_eta() -> None:
+    clock, out = Clock(), io.StringIO()
+    runs = _runs()
+    p = Progress(runs, stream=out, interval=5.0, clock=clock)
+    p.stage('stage 1/4: Table 2')
+    assert out.getvalue().count('\n') == 1 and 'runs 0/3' in out.getvalue() and 'ETA ?' in out.getvalue()
+    p.finish(runs[0], resumed=True)           # resumed work counts as done, not into the rate
+    assert '(1 resumed)' in p.line() and p.eta() is None
+    p.start(runs[1])
+    clock.now = 10.0
+    p.advance(runs[1], 0.5)                   # 5 of 10 work units in 10 s: 2 s a unit
+    total = 10 + 10 + 1 * WORK_WEIGHT['hil']
+    assert abs(p.fraction() - 15 / total) < 1e-12
+    assert abs(p.eta() - 2.0 * (total - 15)) < 1e-9
+    lines = out.getvalue().count('\n')
+    clock.now = 12.0
+    p.advance(runs[1], 0.6)                   # within the interval: no new line
+    assert out.getvalue().count('\n') == lines
+    clock.now = 16.0
+    p.advance(runs[1], 0.7)
+    assert out.getvalue().count('\n') == lines + 1
+    p.finish(runs[1])
+    p.note('done b')
+    assert '] done b\n' in out.getvalue() and '\r' not in out.getvalue()
+    assert 'runs 2/3 (1 resumed)' in p.line()
+
+
+def test_progress_rewrites_one_line_on_a_terminal() -> None:
+    clock, out = Clock(), Terminal()
+    runs = _runs()
+    p = Progress(runs, stream=out, clock=clock)
+    p.stage('stage 1/4')
+    for i, f in enumerate((0.2, 0.4, 0.6)):
+        clock.now = 1.0 + i
+        p.start(runs[1])
+        p.advance(runs[1], f)
+    p.note('a log line')
+    p.close()
+    text = out.getvalue()
+    assert text.count('\n') == 2            # the log line and the final newline: the rest is rewritten
+    assert text.count('\r\x1b[K') >= 5 and '] a log line\n' in text and text.endswith('\n')
+
+
+def _args(**kw) -> argparse.Namespace:
+    ap = argparse.ArgumentParser()
+    reproduce.add_arguments(ap)
+    return ap.parse_args([a for k, v in kw.items() for a in (f"--{k.replace('_', '-')}", str(v))])
+
+
+def test_budget_options() -> None:
+    assert reproduce.settings_from(_args()) == reproduce.Settings()
+    st = reproduce.settings_from(_args(colony=6, cycles=2, seeds=3, duration=0.5, tune_cycles=1, dt_cycles=1))
+    got = (st.colony, st.cycles, st.seeds, st.duration, st.tune_cycles, st.dt_cycles)
+    assert got == (6, 2, (1, 2, 3), 0.5, 1, 1)
+    assert reproduce._options(_args(colony=6, duration=0.5)) == ' --colony 6 --duration 0.5'
+    runs = reproduce.abc_runs(st)
+    assert [r.name for r in runs if r.stage == 'table2'] == [f'{v}_s{s}' for v in ('canonical', 'paper_phi')
+                                                             for s in (1, 2, 3)]
+    assert len({(r.stage, r.name) for r in runs}) == len(runs)
+    assert all(json.loads(json.dumps(r.inputs)) == r.inputs for r in runs)  # keys survive a JSON round trip
+
+
+def test_evaluations_to_within() -> None:
+    h = {'evaluations': [10, 20, 30, 40], 'best_f': [2.0, 1.01, 1.0005, 1.0]}
+    assert reproduce.evaluations_to_within(h, 1e-3) == 30
+    assert reproduce.evaluations_to_within(h, 0.02) == 20
+    assert reproduce.evaluations_to_within({'evaluations': [], 'best_f': []}, 1e-3) is None

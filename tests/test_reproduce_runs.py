@@ -1,0 +1,131 @@
+"""`tools/ehss reproduce` (its CLI module, `tools/ehss_cli/main.py reproduce`) as processes, on a tiny budget: an uninterrupted run,
+a run SIGKILLed midway and resumed with ``--resume``, and a run spread over a real Dask cluster (a
+scheduler and two workers as processes on 127.0.0.1) give the same results.json bit for bit (all but the
+volatile keys: date, wall times, machine, how it ran); the report's derived numbers recompute from
+results.json (``--check``); the progress line is printed.
+
+The kill and the Dask runs skip the HIL stage (``--skip-hil``: model runs only); the HIL stage's
+resume is checked with a Ctrl-C (SIGINT, so the nodes are stopped) during its episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from daskutil import Cluster
+from ehss_lab import reproduce
+from rosutil import ROOT, ManagedProcess, ros_env
+
+#: a tiny budget: 2 seeds x 2 phi rules + 7 tunes of colony 6, 1-3 cycles, 1 s episodes
+BUDGET = ['--colony', '6', '--cycles', '3', '--seeds', '2', '--tune-cycles', '2', '--dt-cycles', '1',
+          '--duration', '1']
+ABC_RUNS = 2 * 2 + 3 + 4
+
+
+def _argv(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'reproduce', '--out', str(out), *BUDGET, *extra]
+
+
+def _reproduce(out: Path, *extra: str, timeout: float = 900) -> str:
+    p = subprocess.run(_argv(out, *extra), env=ros_env({'PYTHONUNBUFFERED': '1'}), capture_output=True,
+                       text=True, timeout=timeout)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return p.stdout
+
+
+def _numbers(out: Path) -> str:
+    """results.json without its volatile keys, as JSON text (floats written exactly: repr)."""
+    return json.dumps(reproduce.numbers(json.loads((out / 'results.json').read_text())), sort_keys=True)
+
+
+def _stored(out: Path, stage: str) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / 'runs' / stage).glob('*.json'))]
+
+
+@pytest.fixture(scope='module')
+def uninterrupted(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp('uninterrupted')
+    log = _reproduce(out, '--skip-hil')
+    assert 'reproduce | stage 4/4: report | runs 35/35 | 100 % of the work' in log, log[-2000:]
+    return out
+
+
+def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> None:
+    data = json.loads((uninterrupted / 'results.json').read_text())
+    assert data['run'] == {'resumed_runs': 0, 'computed_runs': ABC_RUNS + 24, 'dask': None, 'dask_workers': 0}
+    for variant in ('canonical', 'paper_phi'):
+        for r in data['table2'][variant]:
+            h = r['history']
+            assert h['cycle'] == [1, 2, 3] and h['best_f'][-1] == r['objective']
+            assert all(a >= b for a, b in zip(h['best_f'], h['best_f'][1:], strict=False))  # best so far
+    assert data['figures']['convergence'] == 'fig_abc_convergence.png'
+    assert (uninterrupted / 'fig_abc_convergence.png').stat().st_size > 10_000
+    assert 'fig_abc_convergence.png' in (uninterrupted / 'README.md').read_text()
+    assert data['options'] == ' ' + ' '.join(BUDGET)
+    # the report's numbers recompute from results.json
+    p = subprocess.run(_argv(uninterrupted, '--check'), env=ros_env(), capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0 and 'consistent; made by the present code' in p.stdout, p.stdout + p.stderr
+    # ... and a changed number is caught
+    bad = json.loads((uninterrupted / 'results.json').read_text())
+    bad['table2']['canonical'][0]['objective'] *= 1.0 + 1e-15
+    (uninterrupted / 'bad').mkdir()
+    (uninterrupted / 'bad' / 'results.json').write_text(json.dumps(bad))
+    (uninterrupted / 'bad' / 'README.md').write_text((uninterrupted / 'README.md').read_text())
+    problems = reproduce.check(uninterrupted / 'bad')
+    assert any('best point is not its history' in p for p in problems), problems
+
+
+def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'killed'
+    proc = ManagedProcess(_argv(out, '--skip-hil'), ros_env({'PYTHONUNBUFFERED': '1'}),
+                          tmp_path / 'killed.log', 900)
+    try:
+        end = time.monotonic() + 600
+        while time.monotonic() < end and proc.alive() and len(_stored(out, 'table2')) < 3:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)  # midway through the ABC runs: no cleanup at all
+        assert proc.wait(30) == -signal.SIGKILL, proc.tail()
+    finally:
+        proc.stop()
+    done = len(_stored(out, 'table2')) + len(_stored(out, 'tune'))
+    assert 3 <= done < ABC_RUNS and not (out / 'results.json').exists()
+    log = _reproduce(out, '--skip-hil', '--resume')
+    data = json.loads((out / 'results.json').read_text())
+    assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 24 - done
+    assert f'({done} resumed)' in log
+    assert _numbers(out) == _numbers(uninterrupted)
+    # a second --resume computes nothing and still gives the same numbers
+    _reproduce(out, '--skip-hil', '--resume')
+    again = json.loads((out / 'results.json').read_text())
+    assert again['run']['computed_runs'] == 0 and _numbers(out) == _numbers(uninterrupted)
+
+
+def test_dask_cluster_gives_the_local_numbers(uninterrupted: Path, tmp_path: Path) -> None:
+    cluster = Cluster(tmp_path)
+    try:
+        cluster.add_worker()
+        cluster.add_worker()
+        cluster.wait_for_workers(2)
+        out = tmp_path / 'dask'
+        _reproduce(out, '--skip-hil', '--dask', cluster.address)
+    finally:
+        cluster.stop()
+    data = json.loads((out / 'results.json').read_text())
+    assert data['run']['dask'] == cluster.address and data['run']['dask_workers'] == 2
+    where = {r['where'] for stage in ('table2', 'tune', 'model') for r in _stored(out, stage)}
+    assert where == {'w0', 'w1'}  # both workers computed runs, none ran in-process
+    assert _numbers(out) == _numbers(uninterrupted)
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
+    p = subprocess.run(_argv(tmp_path, '--skip-hil', '--dask', 'tcp://127.0.0.1:9'), env=ros_env(),
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and 'cannot reach the Dask scheduler at tcp://127.0.0.1:9' in p.stderr, p.stderr
