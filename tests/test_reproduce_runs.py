@@ -1,11 +1,12 @@
-"""`tools/ehss reproduce` (its CLI module, `tools/ehss_cli/main.py reproduce`) as processes, on a tiny budget: an uninterrupted run,
-a run SIGKILLed midway and resumed with ``--resume``, and a run spread over a real Dask cluster (a
-scheduler and two workers as processes on 127.0.0.1) give the same results.json bit for bit (all but the
-volatile keys: date, wall times, machine, how it ran); the report's derived numbers recompute from
-results.json (``--check``); the progress line is printed.
+"""`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on a tiny budget: an uninterrupted run,
+a run SIGKILLed midway through its ABC runs and resumed with ``--resume``, a run interrupted (Ctrl-C:
+SIGINT, so its plant and controller nodes are stopped) during its HIL episodes and resumed, and a run
+spread over a real Dask cluster (a scheduler and two workers as processes on 127.0.0.1) give the same
+results.json bit for bit (all but the volatile keys: date, wall times, machine, how it ran); the report's
+derived numbers recompute from results.json (``--check``); the progress line is printed.
 
-The kill and the Dask runs skip the HIL stage (``--skip-hil``: model runs only); the HIL stage's
-resume is checked with a Ctrl-C (SIGINT, so the nodes are stopped) during its episodes.
+The Dask run and its reference skip the HIL stage (``--skip-hil``: the HIL episodes share one rig and
+never go to Dask).
 """
 
 from __future__ import annotations
@@ -51,7 +52,16 @@ def _stored(out: Path, stage: str) -> list[dict]:
 
 @pytest.fixture(scope='module')
 def uninterrupted(tmp_path_factory) -> Path:
+    """The whole pipeline (with the HIL episodes) in one go."""
     out = tmp_path_factory.mktemp('uninterrupted')
+    log = _reproduce(out)
+    assert 'reproduce | stage 4/4: report | runs 59/59 | 100 % of the work' in log, log[-2000:]
+    return out
+
+
+@pytest.fixture(scope='module')
+def model_only(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp('model_only')
     log = _reproduce(out, '--skip-hil')
     assert 'reproduce | stage 4/4: report | runs 35/35 | 100 % of the work' in log, log[-2000:]
     return out
@@ -59,7 +69,8 @@ def uninterrupted(tmp_path_factory) -> Path:
 
 def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> None:
     data = json.loads((uninterrupted / 'results.json').read_text())
-    assert data['run'] == {'resumed_runs': 0, 'computed_runs': ABC_RUNS + 24, 'dask': None, 'dask_workers': 0}
+    assert data['run'] == {'resumed_runs': 0, 'computed_runs': ABC_RUNS + 48, 'dask': None, 'dask_workers': 0}
+    assert all((uninterrupted / f'fig_{k}.png').stat().st_size > 10_000 for k in reproduce.REFERENCES)
     for variant in ('canonical', 'paper_phi'):
         for r in data['table2'][variant]:
             h = r['history']
@@ -85,30 +96,50 @@ def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> 
 
 def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path) -> None:
     out = tmp_path / 'killed'
-    proc = ManagedProcess(_argv(out, '--skip-hil'), ros_env({'PYTHONUNBUFFERED': '1'}),
-                          tmp_path / 'killed.log', 900)
+    proc = ManagedProcess(_argv(out), ros_env({'PYTHONUNBUFFERED': '1'}), tmp_path / 'killed.log', 900)
     try:
         end = time.monotonic() + 600
         while time.monotonic() < end and proc.alive() and len(_stored(out, 'table2')) < 3:
             time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)  # midway through the ABC runs: no cleanup at all
+        proc.send_signal(signal.SIGKILL)  # midway through the ABC runs (no nodes yet): no cleanup at all
         assert proc.wait(30) == -signal.SIGKILL, proc.tail()
     finally:
         proc.stop()
     done = len(_stored(out, 'table2')) + len(_stored(out, 'tune'))
     assert 3 <= done < ABC_RUNS and not (out / 'results.json').exists()
-    log = _reproduce(out, '--skip-hil', '--resume')
+    log = _reproduce(out, '--resume')
     data = json.loads((out / 'results.json').read_text())
-    assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 24 - done
+    assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 48 - done
     assert f'({done} resumed)' in log
     assert _numbers(out) == _numbers(uninterrupted)
     # a second --resume computes nothing and still gives the same numbers
-    _reproduce(out, '--skip-hil', '--resume')
+    _reproduce(out, '--resume')
     again = json.loads((out / 'results.json').read_text())
     assert again['run']['computed_runs'] == 0 and _numbers(out) == _numbers(uninterrupted)
 
 
-def test_dask_cluster_gives_the_local_numbers(uninterrupted: Path, tmp_path: Path) -> None:
+def test_interrupted_during_hil_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path
+                                                                    ) -> None:
+    out = tmp_path / 'interrupted'
+    proc = ManagedProcess(_argv(out), ros_env({'PYTHONUNBUFFERED': '1'}), tmp_path / 'interrupted.log', 900)
+    try:
+        end = time.monotonic() + 600
+        while time.monotonic() < end and proc.alive() and len(_stored(out, 'hil')) < 5:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C during the HIL episodes
+        assert proc.wait(60) not in (None, 0), proc.tail()
+    finally:
+        proc.stop()
+    hil = len(_stored(out, 'hil'))
+    assert 5 <= hil < 24 and not (out / 'results.json').exists(), proc.tail()
+    log = _reproduce(out, '--resume')
+    data = json.loads((out / 'results.json').read_text())
+    assert data['run']['resumed_runs'] == ABC_RUNS + 24 + hil, log
+    assert data['run']['computed_runs'] == 24 - hil, log
+    assert _numbers(out) == _numbers(uninterrupted)
+
+
+def test_dask_cluster_gives_the_local_numbers(model_only: Path, tmp_path: Path) -> None:
     cluster = Cluster(tmp_path)
     try:
         cluster.add_worker()
@@ -122,7 +153,7 @@ def test_dask_cluster_gives_the_local_numbers(uninterrupted: Path, tmp_path: Pat
     assert data['run']['dask'] == cluster.address and data['run']['dask_workers'] == 2
     where = {r['where'] for stage in ('table2', 'tune', 'model') for r in _stored(out, stage)}
     assert where == {'w0', 'w1'}  # both workers computed runs, none ran in-process
-    assert _numbers(out) == _numbers(uninterrupted)
+    assert _numbers(out) == _numbers(model_only)
 
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

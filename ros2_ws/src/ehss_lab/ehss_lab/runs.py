@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-#: relative wall cost of one simulated episode-second per kind of run (the ETA's weights; a lockstep
-#: HIL episode runs plant and controller nodes over DDS, which costs far more than the model)
-WORK_WEIGHT = {'abc': 1.0, 'model': 1.0, 'hil': 40.0}
+#: relative wall cost of one simulated episode-second per kind of run: the share of the work on the
+#: progress line, and the ETA of a kind before its own rate is measured (a lockstep HIL episode runs plant
+#: and controller nodes over DDS, which costs far more than the model)
+WORK_WEIGHT = {'abc': 1.0, 'model': 1.0, 'hil': 100.0}
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,8 @@ class Progress:
         self.computed_work = 0.0
         self.partial: dict[tuple[str, str], float] = {}
         self.first_compute: float | None = None
+        self.kind_span: dict[str, list[float]] = {}   # kind -> [first start, last event] [s]
+        self.kind_done: dict[str, float] = {}         # kind -> computed work (unweighted) finished
         self._last_line = -1e300
         self._drawn = False
 
@@ -130,13 +133,17 @@ class Progress:
         self.render(force=True)
 
     def start(self, run: Run) -> None:
+        now = self.clock()
         if self.first_compute is None:
-            self.first_compute = self.clock()
+            self.first_compute = now
+        self.kind_span.setdefault(run.kind, [now, now])
         self.partial[(run.stage, run.name)] = 0.0
 
     def advance(self, run: Run, fraction: float) -> None:
         """A running run is ``fraction`` done (local ABC runs report every cycle)."""
         self.partial[(run.stage, run.name)] = min(1.0, max(0.0, float(fraction)))
+        if run.kind in self.kind_span:
+            self.kind_span[run.kind][1] = self.clock()
         self.render()
 
     def finish(self, run: Run, resumed: bool = False) -> None:
@@ -150,6 +157,9 @@ class Progress:
             self.resumed_work += run.weighted
         else:
             self.computed_work += run.weighted
+            self.kind_done[run.kind] = self.kind_done.get(run.kind, 0.0) + run.work
+            if run.kind in self.kind_span:
+                self.kind_span[run.kind][1] = self.clock()
         self.render()
 
     def note(self, msg: str) -> None:
@@ -167,17 +177,34 @@ class Progress:
         part = sum(self.runs[k].weighted * f for k, f in self.partial.items() if k in self.runs)
         return min(1.0, (self.resumed_work + self.computed_work + part) / self.total_work)
 
+    def _rates(self) -> dict[str, float]:
+        """Measured wall seconds per unit of work of each kind computed so far (its runs' time span over
+        its finished and partial work; runs of a kind run together, in-process or on Dask)."""
+        rates = {}
+        now = self.clock()
+        for kind, (t0, t1) in self.kind_span.items():
+            running = any(self.runs[k].kind == kind for k in self.partial if k in self.runs)
+            done = self.kind_done.get(kind, 0.0) + sum(self.runs[k].work * f for k, f in self.partial.items()
+                                                       if k in self.runs and self.runs[k].kind == kind)
+            spent = (now if running else t1) - t0
+            if done > 0 and spent > 0:
+                rates[kind] = spent / done
+        return rates
+
     def eta(self) -> float | None:
-        """Seconds left: the computed work's rate so far applied to the work left (None: no rate yet)."""
-        if self.first_compute is None:
+        """Seconds left: each kind's work left at its measured rate; a kind not measured yet at the rate of
+        one that is, scaled by WORK_WEIGHT (None: nothing measured yet)."""
+        rates = self._rates()
+        if not rates:
             return None
-        part = sum(self.runs[k].weighted * f for k, f in self.partial.items() if k in self.runs)
-        done = self.computed_work + part
-        spent = self.clock() - self.first_compute
-        if done <= 0 or spent <= 0:
-            return None
-        left = self.total_work * (1.0 - self.fraction())
-        return spent / done * left
+        ref_kind, ref_rate = next(iter(rates.items()))
+        left = 0.0
+        for k, r in self.runs.items():
+            if k in self.done:
+                continue
+            rate = rates.get(r.kind, ref_rate * WORK_WEIGHT.get(r.kind, 1.0) / WORK_WEIGHT.get(ref_kind, 1.0))
+            left += r.work * (1.0 - self.partial.get(k, 0.0)) * rate
+        return left
 
     def line(self) -> str:
         eta = self.eta()

@@ -49,3 +49,9 @@ def test_report_of_the_committed_results_is_the_committed_report(tmp_path: Path)
     data['variant'] = reproduce.variant_check(data['hil'])
     written = reproduce.write_report(tmp_path, data).read_text()
     assert written == (results / 'README.md').read_text(), 'run tools/ehss reproduce --report-only'
+
+
+def test_committed_report_recomputes_from_its_results() -> None:
+    """What the report derives (claims, 1 kHz acceptance, the tuned step gains, each ABC run's best
+    against its history, README.md) recomputes from docs/results/results.json (``reproduce --check``)."""
+    assert reproduce.check(runtime.repo_root() / 'docs' / 'results') == []

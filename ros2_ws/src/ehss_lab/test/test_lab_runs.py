@@ -69,7 +69,8 @@ def test_progress_line_counts_runs_work_and_eta() -> None:
     p.advance(runs[1], 0.5)                   # 5 of 10 work units in 10 s: 2 s a unit
     total = 10 + 10 + 1 * WORK_WEIGHT['hil']
     assert abs(p.fraction() - 15 / total) < 1e-12
-    assert abs(p.eta() - 2.0 * (total - 15)) < 1e-9
+    # the rest at that rate; the HIL run (no rate of its own yet) at the abc rate x WORK_WEIGHT['hil']
+    assert abs(p.eta() - 2.0 * (5 + 1 * WORK_WEIGHT['hil'])) < 1e-9
     lines = out.getvalue().count('\n')
     clock.now = 12.0
     p.advance(runs[1], 0.6)                   # within the interval: no new line
@@ -81,6 +82,11 @@ def test_progress_line_counts_runs_work_and_eta() -> None:
     p.note('done b')
     assert '] done b\n' in out.getvalue() and '\r' not in out.getvalue()
     assert 'runs 2/3 (1 resumed)' in p.line()
+    clock.now = 20.0
+    p.start(runs[2])
+    clock.now = 30.0
+    p.advance(runs[2], 0.5)                   # the HIL run's own rate now: 10 s for half a unit
+    assert abs(p.eta() - 10.0) < 1e-9
 
 
 def test_progress_rewrites_one_line_on_a_terminal() -> None:
