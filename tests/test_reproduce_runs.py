@@ -1,9 +1,11 @@
-"""`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on a tiny budget: an uninterrupted run,
-a run SIGKILLed midway through its ABC runs and resumed with ``--resume``, a run interrupted (Ctrl-C:
-SIGINT, so its plant and controller nodes are stopped) during its HIL episodes and resumed, and a run
-spread over a real Dask cluster (a scheduler and two workers as processes on 127.0.0.1) give the same
-results.json bit for bit (all but the volatile keys: date, wall times, machine, how it ran); the report's
-derived numbers recompute from results.json (``--check``); the progress line is printed.
+"""`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on the smoke
+budget (``--quick``): an uninterrupted run, a run SIGKILLed midway through its ABC runs (three runs
+finished, the next one some phases into its journal) and resumed with ``--resume``, a run interrupted
+(Ctrl-C: SIGINT, so its plant and controller nodes are stopped) during its HIL episodes and resumed, and a
+run spread over a real Dask cluster (a scheduler and two workers as processes on 127.0.0.1) give the same
+results.json bit for bit (all but the volatile keys: date, wall times, machine, how it ran); a resumed
+run computes none of the episodes scored before the kill; the report's derived numbers recompute from
+results.json (``--check``); the progress line is printed; the figures have their transient columns.
 
 The Dask run and its reference skip the HIL stage (``--skip-hil``: the HIL episodes share one rig and
 never go to Dask).
@@ -24,14 +26,14 @@ from daskutil import Cluster
 from ehss_lab import reproduce
 from rosutil import ROOT, ManagedProcess, ros_env
 
-#: a tiny budget: 2 seeds x 2 phi rules + 7 tunes of colony 6, 1-3 cycles, 1 s episodes
-BUDGET = ['--colony', '6', '--cycles', '3', '--seeds', '2', '--tune-cycles', '2', '--dt-cycles', '1',
-          '--duration', '1']
+#: the smoke budget (reproduce.QUICK): 2 seeds x 2 phi rules + 7 tunes of colony 10, 2-3 cycles, 4 s episodes
+BUDGET = ['--quick']
 ABC_RUNS = 2 * 2 + 3 + 4
+CLI = ROOT / 'tools' / 'ehss_cli' / 'main.py'
 
 
 def _argv(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'reproduce', '--out', str(out), *BUDGET, *extra]
+    return [sys.executable, str(CLI), 'reproduce', '--out', str(out), *BUDGET, *extra]
 
 
 def _reproduce(out: Path, *extra: str, timeout: float = 900) -> str:
@@ -48,6 +50,18 @@ def _numbers(out: Path) -> str:
 
 def _stored(out: Path, stage: str) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out / 'runs' / stage).glob('*.json'))]
+
+
+def _journalled(out: Path) -> int:
+    """Episodes in the ABC journals under OUT/runs (whole lines only: a kill may tear the last one)."""
+    n = 0
+    for p in (out / 'runs').glob('*/*.journal'):
+        for line in p.read_text().splitlines()[1:]:
+            try:
+                n += len(json.loads(line)['f'])
+            except ValueError:
+                break
+    return n
 
 
 @pytest.fixture(scope='module')
@@ -69,7 +83,8 @@ def model_only(tmp_path_factory) -> Path:
 
 def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> None:
     data = json.loads((uninterrupted / 'results.json').read_text())
-    assert data['run'] == {'resumed_runs': 0, 'computed_runs': ABC_RUNS + 48, 'dask': None, 'dask_workers': 0}
+    assert data['run'] == {'resumed_runs': 0, 'computed_runs': ABC_RUNS + 48, 'replayed_phases': 0,
+                           'replayed_episodes': 0, 'dask': None, 'dask_workers': 0}
     assert all((uninterrupted / f'fig_{k}.png').stat().st_size > 10_000 for k in reproduce.REFERENCES)
     for variant in ('canonical', 'paper_phi'):
         for r in data['table2'][variant]:
@@ -99,18 +114,24 @@ def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, 
     proc = ManagedProcess(_argv(out), ros_env({'PYTHONUNBUFFERED': '1'}), tmp_path / 'killed.log', 900)
     try:
         end = time.monotonic() + 600
-        while time.monotonic() < end and proc.alive() and len(_stored(out, 'table2')) < 3:
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)  # midway through the ABC runs (no nodes yet): no cleanup at all
+        # midway through the ABC runs: 3 runs finished and the next one 2 phases or more into its journal
+        while time.monotonic() < end and proc.alive() and (len(_stored(out, 'table2')) < 3
+                                                           or _journalled(out) < 2 * 5):
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)  # no nodes yet; no cleanup at all
         assert proc.wait(30) == -signal.SIGKILL, proc.tail()
     finally:
         proc.stop()
     done = len(_stored(out, 'table2')) + len(_stored(out, 'tune'))
-    assert 3 <= done < ABC_RUNS and not (out / 'results.json').exists()
+    journalled = _journalled(out)
+    assert 3 <= done < ABC_RUNS and journalled >= 10 and not (out / 'results.json').exists()
     log = _reproduce(out, '--resume')
     data = json.loads((out / 'results.json').read_text())
     assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 48 - done
-    assert f'({done} resumed)' in log
+    # the run in progress went on from its journal: none of its scored episodes was computed again
+    assert data['run']['replayed_episodes'] == journalled, (data['run'], journalled)
+    assert f'({done} resumed)' in log and f'{journalled} episodes replayed from journals' in log
+    assert not list((out / 'runs').glob('*/*.journal'))  # every journal became a result
     assert _numbers(out) == _numbers(uninterrupted)
     # a second --resume computes nothing and still gives the same numbers
     _reproduce(out, '--resume')
@@ -127,11 +148,12 @@ def test_interrupted_during_hil_then_resumed_gives_the_same_numbers(uninterrupte
         while time.monotonic() < end and proc.alive() and len(_stored(out, 'hil')) < 5:
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)  # Ctrl-C during the HIL episodes
-        assert proc.wait(60) not in (None, 0), proc.tail()
+        assert proc.wait(60) == 130, proc.tail()
     finally:
         proc.stop()
     hil = len(_stored(out, 'hil'))
     assert 5 <= hil < 24 and not (out / 'results.json').exists(), proc.tail()
+    assert f'continue with `tools/ehss reproduce --quick --out {out} --resume`' in proc.tail(), proc.tail()
     log = _reproduce(out, '--resume')
     data = json.loads((out / 'results.json').read_text())
     assert data['run']['resumed_runs'] == ABC_RUNS + 24 + hil, log
@@ -160,3 +182,44 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     p = subprocess.run(_argv(tmp_path, '--skip-hil', '--dask', 'tcp://127.0.0.1:9'), env=ros_env(),
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and 'cannot reach the Dask scheduler at tcp://127.0.0.1:9' in p.stderr, p.stderr
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    """(width, height) [px] from the PNG's IHDR chunk."""
+    import struct
+
+    raw = path.read_bytes()
+    assert raw[:8] == b'\x89PNG\r\n\x1a\n', path
+    return struct.unpack('>II', raw[16:24])
+
+
+def test_figures_show_the_transient_beside_the_full_run(uninterrupted: Path, tmp_path: Path) -> None:
+    """Every reference's figure (and `tools/ehss plot` of its bags) has the transient columns beside the
+    full run: a 13 x 9.5 in figure (two columns), whose window starts where the reference first moves and
+    covers the runs' median settling time."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / 'tools'))
+    from ehss_cli import plot
+    from ehss_record.traces import load_traces, score
+
+    data = json.loads((uninterrupted / 'results.json').read_text())
+    for key in reproduce.REFERENCES:
+        assert _png_size(uninterrupted / data['hil'][key]['figure']) == (1430, 1045)
+    runs = data['hil']['step_0.3']
+    bags = [Path(r['bag']) if Path(r['bag']).is_absolute() else ROOT / r['bag']
+            for lab, r in runs.items() if lab != 'figure']
+    traces = [load_traces(b) for b in bags]
+    settling = [score(tr).get('settling_time') for tr in traces]
+    t0, t1 = plot.transient_window(traces, settling)
+    tr = traces[0]
+    moved = float(tr.t[np.nonzero(np.abs(tr.r - tr.r[0]) > 1e-12)[0][0]])
+    finite = [s for s in settling if s is not None and np.isfinite(s)]
+    assert t0 <= moved < t1 and t1 - t0 >= min(plot.TRANSIENT_S, float(tr.t[-1]) - t0) - 1e-9
+    if finite and np.median(finite) <= plot.TRANSIENT_MAX_S:
+        assert t1 >= min(float(np.median(finite)), float(tr.t[-1])) - 1e-9, (t0, t1, settling)
+    png = tmp_path / 'cmp.png'
+    p = subprocess.run([sys.executable, str(CLI), 'plot', *map(str, bags[:3]), '-o', str(png)],
+                       env=ros_env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert _png_size(png) == (1430, 1045)

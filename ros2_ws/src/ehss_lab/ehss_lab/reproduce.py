@@ -35,6 +35,7 @@ import argparse
 import dataclasses
 import json
 import math
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -44,7 +45,7 @@ from pathlib import Path
 from ehss_controller import experiments
 from ehss_controller.laws import DEFAULT_CURRENT_LIMIT, PAPER_REREAD
 from ehss_lab import runtime
-from ehss_lab.runs import DaskRuns, Progress, Run, Store, write_json_atomic
+from ehss_lab.runs import DaskRuns, Journal, Progress, Run, Store, write_json_atomic
 
 #: make_report(bags, labels, png, title) -> (png, rows with 'score'): the plot tool's report function
 MakeReport = Callable[..., tuple]
@@ -139,9 +140,11 @@ def history_of(res) -> dict[str, list]:
 
 def run_abc(names, lower, upper, log_scale, spec, *, seed: int, colony: int, cycles: int,
             phi_paper: bool = False, label: str = '',
-            advance: Callable[[float], None] | None = None) -> dict:
+            advance: Callable[[float, bool], None] | None = None, journal: Journal | None = None) -> dict:
     """One ABC run on the model evaluator; returns best gains, objective, evaluations, the per-cycle
-    history and the wall time. ``advance(fraction)`` is told after every cycle how far the run is."""
+    history and the wall time. ``advance(fraction, replayed)`` is told after every cycle how far the run
+    is (``replayed``: that far from the journal); with a ``journal`` every scored phase is journalled and
+    the phases an interrupted run journalled are replayed from it (the same result bit for bit)."""
     from ehss_tuner.abc import ABC
     from ehss_tuner.evaluators import ModelEvaluator
 
@@ -151,10 +154,14 @@ def run_abc(names, lower, upper, log_scale, spec, *, seed: int, colony: int, cyc
 
     def progress(rec) -> None:
         if advance is not None:
-            advance(rec.cycle / cycles)
+            advance(rec.cycle / cycles, journal is not None and journal.replaying)
 
     with ModelEvaluator(names, spec) as ev:
-        res = opt.run(ev, callback=progress)
+        try:
+            res = opt.run(ev if journal is None else journal.wrap(ev), callback=progress)
+        finally:
+            if journal is not None:
+                journal.close()
     return {'seed': seed, 'phi_paper': phi_paper, 'objective': float(res.f),
             'gains': dict(zip(names, [float(v) for v in res.x], strict=True)),
             'evaluations': int(res.evaluations), 'cycles': int(res.cycles),
@@ -218,14 +225,16 @@ def labels_for() -> list[str]:
     return [lab for lab, (law, _) in CONTROLLERS.items() if law in laws.GAIN_TABLE]
 
 
-def execute(kind: str, inputs: dict, advance: Callable[[float], None] | None = None) -> dict:
-    """Compute one run from its inputs (in-process, or on a Dask worker through :func:`remote`)."""
+def execute(kind: str, inputs: dict, advance: Callable[[float, bool], None] | None = None,
+            journal: Journal | None = None) -> dict:
+    """Compute one run from its inputs (in-process, or on a Dask worker through :func:`remote`); an ABC
+    run in-process keeps a ``journal`` of its phases."""
     if kind == 'abc':
         spec = spec_for(inputs['law'], inputs['experiment'], inputs['duration'], inputs['base_gains'],
                         seed=inputs['episode_seed'])
         return run_abc(inputs['names'], inputs['lower'], inputs['upper'], inputs['log_scale'], spec,
                        seed=inputs['seed'], colony=inputs['colony'], cycles=inputs['cycles'],
-                       phi_paper=inputs['phi_paper'], advance=advance)
+                       phi_paper=inputs['phi_paper'], advance=advance, journal=journal)
     if kind == 'model':
         from ehss_tuner.evaluators import ModelEvaluator
 
@@ -249,12 +258,16 @@ def remote(kind: str, inputs: dict) -> tuple[dict, str]:
 
 class Runner:
     """Runs the independent runs: stored results first (``--resume``), the rest in-process or on Dask;
-    every finished result is stored at once and counted on the progress line."""
+    every finished result is stored at once and counted on the progress line. An ABC run in-process keeps
+    a journal of its phases (``Store.journal``), so an interrupted one resumes at its last scored phase;
+    on Dask a run is a whole task (one in flight when the reproduction stops is computed again)."""
 
     def __init__(self, store: Store, progress: Progress, dask: DaskRuns | None = None) -> None:
         self.store, self.progress, self.dask = store, progress, dask
         self.resumed = 0
         self.computed = 0
+        self.replayed_phases = 0
+        self.replayed_episodes = 0
 
     def run_all(self, runs: list[Run], *, local: Callable[[Run, Callable[[float], None]], dict] | None = None,
                 usable: Callable[[Run, dict], bool] | None = None) -> dict[str, dict]:
@@ -285,8 +298,18 @@ class Runner:
         else:
             for r in todo:
                 self.progress.start(r)
-                advance = lambda f, r=r: self.progress.advance(r, f)  # noqa: E731
-                done(r, local(r, advance) if local is not None else execute(r.kind, r.inputs, advance))
+                advance = lambda f, replayed=False, r=r: self.progress.advance(r, f, replayed)  # noqa: E731
+                if local is not None:
+                    done(r, local(r, advance))
+                    continue
+                journal = self.store.journal(r) if r.kind == 'abc' else None
+                try:
+                    result = execute(r.kind, r.inputs, advance, journal)
+                finally:
+                    if journal is not None:
+                        self.replayed_phases += journal.replayed
+                        self.replayed_episodes += journal.replayed_episodes
+                done(r, result)
         return {f'{stage}/{name}': v for (stage, name), v in out.items()}
 
 
@@ -364,8 +387,6 @@ class Rig:
         return rig.run_episode(spec, [], [], record_path=str(bag))
 
     def close(self) -> None:
-        import signal
-
         import rclpy
 
         for ev in self.evaluators.values():
@@ -659,11 +680,24 @@ def _fingerprint_lines(data: dict) -> list[str]:
     if not fp:
         return []
     v = fp['versions']
+    run = data.get('run', {})
+    how = (f"{run.get('computed_runs', 0)} runs computed, {run.get('resumed_runs', 0)} resumed from an "
+           'interrupted run' + (f" ({run['replayed_episodes']} episodes replayed from ABC journals)"
+                                if run.get('replayed_episodes') else '')
+           + (f", the ABC runs and model episodes on a Dask cluster of {run['dask_workers']} workers"
+              if run.get('dask') else ', in-process'))
     return [f"Made by plant kernel v{v['plant']}, closed loop v{v['closed_loop']}, laws "
             + ', '.join(f'{law} v{n}' for law, n in v['laws'].items())
             + '; the fingerprint in `results.json` (kernel versions, parameter defaults, a numeric probe of '
             'the kernels) is compared with the present code by `ros2_ws/src/ehss_lab/test/'
-            'test_lab_fingerprint.py`, which fails, naming what changed, once this report is stale.\n']
+            'test_lab_fingerprint.py`, which fails, naming what changed, once this report is stale. '
+            f'This run: {how}.\n',
+            'To regenerate: `tools/ehss reproduce` (one progress line: stage, runs done, ETA); after Ctrl-C '
+            'or a kill, the same command with `--resume` goes on from the finished runs and the scored ABC '
+            'phases (`runs/`, not committed) with the same numbers; `--dask tcp://HOST:PORT` spreads the '
+            'ABC runs and model episodes over a Dask cluster (same numbers); `tools/ehss reproduce --check` '
+            'recomputes what this page derives from `results.json` and says whether the report is stale. '
+            'docs/paper-notes.md, "Regenerating docs/results", has the details.\n']
 
 
 def write_report(out: Path, data: dict) -> Path:
@@ -927,6 +961,26 @@ def _hil_stage(st: Settings, data: dict, out: Path, make_report: MakeReport, run
             domain.lease.release()
 
 
+def check_command(out: Path) -> int:
+    """``--check``: the problems of :func:`check` and whether the report is stale; 1 on a problem."""
+    from ehss_lab import fingerprint
+
+    if not (out / 'results.json').exists():
+        print(f'reproduce --check: {out / "results.json"} does not exist', file=sys.stderr)
+        return 2
+    problems = check(out)
+    data = json.loads((out / 'results.json').read_text())
+    stale = fingerprint.stale_message(data.get('fingerprint'), fingerprint.fingerprint(), str(out))
+    for p in problems:
+        print(f'reproduce --check: {p}', file=sys.stderr)
+    if stale:
+        print(f'reproduce --check: {stale}', file=sys.stderr)
+    verdict = 'consistent' if not problems else f'{len(problems)} problem(s)'
+    print(f'reproduce --check: {out}: {verdict}'
+          + ('; stale for the present code' if stale else '; made by the present code'))
+    return 1 if problems else 0
+
+
 def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: PlotConvergence | None = None
         ) -> int:
     """Run the reproduction (or, with ``--report-only``, rewrite its report; with ``--check``, check it)
@@ -937,17 +991,7 @@ def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: Plo
     if args.report_only:
         return report_only(out, make_report, plot_convergence)
     if getattr(args, 'check', False):
-        problems = check(out)
-        data = json.loads((out / 'results.json').read_text())
-        stale = fingerprint.stale_message(data.get('fingerprint'), fingerprint.fingerprint(), str(out))
-        for p in problems:
-            print(f'reproduce --check: {p}', file=sys.stderr)
-        if stale:
-            print(f'reproduce --check: {stale}', file=sys.stderr)
-        verdict = 'consistent' if not problems else f'{len(problems)} problem(s)'
-        print(f'reproduce --check: {out}: {verdict}'
-              + ('; stale for the present code' if stale else '; made by the present code'))
-        return 1 if problems else 0
+        return check_command(out)
     st = settings_from(args)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -957,6 +1001,7 @@ def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: Plo
     planned = abc + final_runs(st, None, 'model') + ([] if args.skip_hil else final_runs(st, None, 'hil'))
     progress = Progress(planned)
     dask = None
+    old_term = signal.signal(signal.SIGTERM, _sigterm)
     try:
         if args.dask:
             from ehss_tuner.episodes import EpisodeError
@@ -990,15 +1035,41 @@ def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: Plo
         plot_convergence_figure(out, data, plot_convergence)
         data['claims'] = claims(data['hil'])
         data['variant'] = variant_check(data['hil'])
-        data['run'] = {'resumed_runs': runner.resumed, 'computed_runs': runner.computed, 'dask': args.dask,
-                       'dask_workers': dask.workers() if dask is not None else 0}
+        data['run'] = {'resumed_runs': runner.resumed, 'computed_runs': runner.computed,
+                       'replayed_phases': runner.replayed_phases,
+                       'replayed_episodes': runner.replayed_episodes,
+                       'dask': args.dask, 'dask_workers': dask.workers() if dask is not None else 0}
         data['wall_s'] = time.perf_counter() - t0
         write_json_atomic(out / 'results.json', data)
         report = write_report(out, data)
+        replayed = (f', {runner.replayed_episodes} episodes replayed from journals'
+                    if runner.replayed_episodes else '')
         progress.note(f'report {report} ({data["wall_s"] / 60:.1f} min; {runner.computed} runs computed, '
-                      f'{runner.resumed} resumed)')
+                      f'{runner.resumed} resumed{replayed})')
+    except KeyboardInterrupt:
+        progress.note(f'interrupted: the finished runs and the scored ABC phases are kept under '
+                      f'{out / "runs"}; continue with `{resume_command(args)}` (same numbers)')
+        return 130
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         progress.close()
         if dask is not None:
             dask.close()
     return 0
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The command line that continues the reproduction ``args`` describes."""
+    cmd = 'tools/ehss reproduce' + _options(args)
+    if args.out is not None:
+        cmd += f' --out {args.out}'
+    if args.skip_hil:
+        cmd += ' --skip-hil'
+    if args.dask:
+        cmd += f' --dask {args.dask}'
+    return cmd + ' --resume'
+
+
+def _sigterm(signum, frame) -> None:
+    """SIGTERM ends a reproduction as Ctrl-C does (nodes stopped, the resume hint printed)."""
+    raise KeyboardInterrupt

@@ -9,6 +9,11 @@
 - :class:`Store` keeps each finished run's result as ``OUT/runs/STAGE/NAME.json`` (written atomically:
   a killed reproduction leaves whole files or none); with ``resume`` it hands back the results whose key
   matches.
+- :class:`Journal` keeps the told phases of an ABC run in progress (``OUT/runs/STAGE/NAME.journal``), so
+  that a run killed in its 60th cycle resumes there, not at its first: the run is replayed from its seed
+  and the journalled phases are answered from the file (ABC's decisions depend only on the values it is
+  told), then it goes on computing.  What a kill loses is the phase in progress (at most 25 episodes on
+  the paper's colony).
 - :class:`DaskRuns` sends whole runs to a Dask cluster (``distributed``), one task per run; a run
   computes the same bits wherever it runs (its seeds are in its inputs; the model evaluator's result does
   not depend on its thread count: ``ehss_tuner.dask_pool``), so the result equals the local one bit for
@@ -31,6 +36,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
+
+import numpy as np
 
 #: relative wall cost of one simulated episode-second per kind of run: the share of the work on the
 #: progress line, and the ETA of a kind before its own rate is measured (a lockstep HIL episode runs plant
@@ -57,6 +64,13 @@ class Run:
     @property
     def weighted(self) -> float:
         return self.work * WORK_WEIGHT.get(self.kind, 1.0)
+
+    @property
+    def group(self) -> str:
+        """Runs of one cost: the kind and the law (a bang-bang law's episode costs many times a smooth
+        one's, so the progress line measures a rate per law)."""
+        law = self.inputs.get('law') if isinstance(self.inputs, dict) else None
+        return f'{self.kind}:{law}' if law else self.kind
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -87,13 +101,112 @@ class Store:
             data = json.loads(p.read_text())
         except (OSError, ValueError):
             return None
-        return data['result'] if data.get('key') == run.key(self.code) else None
+        if data.get('key') != run.key(self.code):
+            return None
+        self.journal_path(run).unlink(missing_ok=True)  # a kill between the result and this removal
+        return data['result']
 
     def put(self, run: Run, result: dict, where: str = 'local') -> None:
-        """Store ``run``'s result (``where``: 'local' or the Dask worker that computed it)."""
+        """Store ``run``'s result (``where``: 'local' or the Dask worker that computed it); its journal, if
+        any, is removed (the result replaces it)."""
         write_json_atomic(self.path(run), {'key': run.key(self.code), 'kind': run.kind, 'stage': run.stage,
                                            'name': run.name, 'where': where, 'inputs': run.inputs,
                                            'result': result})
+        self.journal_path(run).unlink(missing_ok=True)
+
+    def journal_path(self, run: Run) -> Path:
+        return self.folder / run.stage / f'{run.name}.journal'
+
+    def journal(self, run: Run) -> Journal:
+        """The journal of ``run`` in progress: with ``resume`` its phases stored by an interrupted run of
+        the same key are replayed; otherwise it starts empty."""
+        return Journal(self.journal_path(run), run.key(self.code), resume=self.resume)
+
+
+def _candidates_digest(X: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(X, dtype=np.float64).tobytes()).hexdigest()[:32]
+
+
+class Journal:
+    """Told phases of one ABC run in progress (see the module docstring).
+
+    The file is JSON lines: a header ``{"key": ...}``, then per phase ``{"x": digest of the candidates,
+    "f": values as float.hex}``; each line is flushed and synced as soon as the phase is scored, and a torn
+    last line (a kill while writing) is ignored.  ``wrap(evaluate)`` gives the objective the optimiser
+    calls: a phase whose candidates match the next journalled one is answered from the file (counted in
+    ``replayed`` / ``replayed_episodes``), any other is computed by ``evaluate`` and journalled.
+    """
+
+    def __init__(self, path: Path, key: str, resume: bool) -> None:
+        self.path = Path(path)
+        self.key = key
+        self.entries: list[tuple[str, list[float]]] = []
+        if resume:
+            self._load()
+        self.pos = 0
+        self.replayed = 0
+        self.replayed_episodes = 0
+        self._fh: TextIO | None = None
+
+    def _load(self) -> None:
+        try:
+            lines = self.path.read_text().splitlines()
+        except OSError:
+            return
+        try:
+            if not lines or json.loads(lines[0]).get('key') != self.key:
+                return
+        except (ValueError, AttributeError):
+            return
+        for line in lines[1:]:
+            try:
+                e = json.loads(line)
+                self.entries.append((str(e['x']), [float.fromhex(v) for v in e['f']]))
+            except (ValueError, KeyError, TypeError):
+                break  # a torn last line
+
+    @property
+    def replaying(self) -> bool:
+        """True while the next phase would still come from the file."""
+        return self.pos < len(self.entries)
+
+    def wrap(self, evaluate: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], np.ndarray]:
+        def objective(X: np.ndarray) -> np.ndarray:
+            X = np.asarray(X, dtype=np.float64)
+            d = _candidates_digest(X)
+            if self.pos < len(self.entries):
+                dig, vals = self.entries[self.pos]
+                if dig == d and len(vals) == X.shape[0]:
+                    self.pos += 1
+                    self.replayed += 1
+                    self.replayed_episodes += len(vals)
+                    return np.array(vals, dtype=np.float64)
+                del self.entries[self.pos:]  # not this run's next phase: compute from here on
+            f = np.asarray(evaluate(X), dtype=np.float64).ravel()
+            self._append(d, f)
+            return f
+        return objective
+
+    def _append(self, digest: str, f: np.ndarray) -> None:
+        if self._fh is None:  # first computed phase: rewrite the file with the phases replayed so far
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.path.with_name(f'.{self.path.name}.{os.getpid()}.tmp')
+            with tmp.open('w') as fh:
+                fh.write(json.dumps({'key': self.key}) + '\n')
+                for dig, vals in self.entries[:self.pos]:
+                    fh.write(json.dumps({'x': dig, 'f': [float(v).hex() for v in vals]}) + '\n')
+            os.replace(tmp, self.path)
+            self._fh = self.path.open('a')
+        self.entries[self.pos:] = [(digest, [float(v) for v in f])]
+        self.pos += 1
+        self._fh.write(json.dumps({'x': digest, 'f': [float(v).hex() for v in f]}) + '\n')
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
 
 def _hms(seconds: float) -> str:
@@ -121,9 +234,11 @@ class Progress:
         self.resumed_work = 0.0
         self.computed_work = 0.0
         self.partial: dict[tuple[str, str], float] = {}
+        self.base: dict[tuple[str, str], float] = {}  # share of a running run replayed from its journal
         self.first_compute: float | None = None
-        self.kind_span: dict[str, list[float]] = {}   # kind -> [first start, last event] [s]
-        self.kind_done: dict[str, float] = {}         # kind -> computed work (unweighted) finished
+        # per kind and per group (Run.group): [first start, last event] [s] and computed work finished
+        self.kind_span: dict[str, list[float]] = {}
+        self.kind_done: dict[str, float] = {}
         self._last_line = -1e300
         self._drawn = False
 
@@ -136,19 +251,29 @@ class Progress:
         now = self.clock()
         if self.first_compute is None:
             self.first_compute = now
-        self.kind_span.setdefault(run.kind, [now, now])
+        for g in self._keys(run):
+            self.kind_span.setdefault(g, [now, now])
         self.partial[(run.stage, run.name)] = 0.0
 
-    def advance(self, run: Run, fraction: float) -> None:
-        """A running run is ``fraction`` done (local ABC runs report every cycle)."""
-        self.partial[(run.stage, run.name)] = min(1.0, max(0.0, float(fraction)))
-        if run.kind in self.kind_span:
-            self.kind_span[run.kind][1] = self.clock()
+    def advance(self, run: Run, fraction: float, resumed: bool = False) -> None:
+        """A running run is ``fraction`` done (local ABC runs report every cycle); ``resumed``: that far
+        it came from its journal (counts as resumed work, not into the measured rate)."""
+        k = (run.stage, run.name)
+        self.partial[k] = min(1.0, max(0.0, float(fraction)))
+        if resumed:
+            self.base[k] = self.partial[k]
+            for g in self._keys(run):
+                if g in self.kind_span and not self.kind_done.get(g):
+                    self.kind_span[g][0] = self.clock()  # the rate is measured from the computing on
+        for g in self._keys(run):
+            if g in self.kind_span:
+                self.kind_span[g][1] = self.clock()
         self.render()
 
     def finish(self, run: Run, resumed: bool = False) -> None:
         k = (run.stage, run.name)
         self.partial.pop(k, None)
+        base = self.base.pop(k, 0.0)
         if k in self.done:
             return
         self.done.add(k)
@@ -156,10 +281,12 @@ class Progress:
             self.resumed += 1
             self.resumed_work += run.weighted
         else:
-            self.computed_work += run.weighted
-            self.kind_done[run.kind] = self.kind_done.get(run.kind, 0.0) + run.work
-            if run.kind in self.kind_span:
-                self.kind_span[run.kind][1] = self.clock()
+            self.resumed_work += run.weighted * base
+            self.computed_work += run.weighted * (1.0 - base)
+            for g in self._keys(run):
+                self.kind_done[g] = self.kind_done.get(g, 0.0) + run.work * (1.0 - base)
+                if g in self.kind_span:
+                    self.kind_span[g][1] = self.clock()
         self.render()
 
     def note(self, msg: str) -> None:
@@ -177,32 +304,37 @@ class Progress:
         part = sum(self.runs[k].weighted * f for k, f in self.partial.items() if k in self.runs)
         return min(1.0, (self.resumed_work + self.computed_work + part) / self.total_work)
 
+    @staticmethod
+    def _keys(run: Run) -> tuple[str, ...]:
+        return (run.kind,) if run.group == run.kind else (run.kind, run.group)
+
     def _rates(self) -> dict[str, float]:
-        """Measured wall seconds per unit of work of each kind computed so far (its runs' time span over
-        its finished and partial work; runs of a kind run together, in-process or on Dask)."""
+        """Measured wall seconds per unit of work of each kind and group computed so far (their runs' time
+        span over their finished and partial work; runs of a kind run together, in-process or on Dask)."""
         rates = {}
         now = self.clock()
-        for kind, (t0, t1) in self.kind_span.items():
-            running = any(self.runs[k].kind == kind for k in self.partial if k in self.runs)
-            done = self.kind_done.get(kind, 0.0) + sum(self.runs[k].work * f for k, f in self.partial.items()
-                                                       if k in self.runs and self.runs[k].kind == kind)
-            spent = (now if running else t1) - t0
+        for g, (t0, t1) in self.kind_span.items():
+            mine = [k for k in self.partial if k in self.runs and g in self._keys(self.runs[k])]
+            done = self.kind_done.get(g, 0.0) + sum(
+                self.runs[k].work * (self.partial[k] - self.base.get(k, 0.0)) for k in mine)
+            spent = (now if mine else t1) - t0
             if done > 0 and spent > 0:
-                rates[kind] = spent / done
+                rates[g] = spent / done
         return rates
 
     def eta(self) -> float | None:
-        """Seconds left: each kind's work left at its measured rate; a kind not measured yet at the rate of
-        one that is, scaled by WORK_WEIGHT (None: nothing measured yet)."""
+        """Seconds left: each run's work left at the measured rate of its group (its law), else of its kind,
+        else of a kind that is measured, scaled by WORK_WEIGHT (None: nothing measured yet)."""
         rates = self._rates()
         if not rates:
             return None
-        ref_kind, ref_rate = next(iter(rates.items()))
+        ref_kind, ref_rate = next((g, v) for g, v in rates.items() if ':' not in g)
         left = 0.0
         for k, r in self.runs.items():
             if k in self.done:
                 continue
-            rate = rates.get(r.kind, ref_rate * WORK_WEIGHT.get(r.kind, 1.0) / WORK_WEIGHT.get(ref_kind, 1.0))
+            rate = rates.get(r.group) or rates.get(r.kind) or (
+                ref_rate * WORK_WEIGHT.get(r.kind, 1.0) / WORK_WEIGHT.get(ref_kind, 1.0))
             left += r.work * (1.0 - self.partial.get(k, 0.0)) * rate
         return left
 

@@ -129,3 +129,111 @@ def test_evaluations_to_within() -> None:
     assert reproduce.evaluations_to_within(h, 1e-3) == 30
     assert reproduce.evaluations_to_within(h, 0.02) == 20
     assert reproduce.evaluations_to_within({'evaluations': [], 'best_f': []}, 1e-3) is None
+
+
+def _tiny_abc(journal=None, stop_after: int | None = None) -> dict:
+    """A real ABC run of the paper's law on the model (colony 6, 3 cycles, 0.5 s episodes); with
+    ``stop_after`` a Ctrl-C (KeyboardInterrupt) arrives while the phase after that many is scored."""
+    from ehss_tuner.evaluators import ModelEvaluator
+
+    spec = reproduce.spec_for(reproduce.BSC_LAW, 'step_0.2', 0.5, dict(reproduce.PAPER_REREAD))
+    if stop_after is None:
+        return reproduce.run_abc(reproduce.BSC_NAMES, reproduce.BSC_LOWER, reproduce.BSC_UPPER,
+                                 reproduce.BSC_LOG, spec, seed=5, colony=6, cycles=3, journal=journal)
+    phases = {'n': 0}
+    real_call = ModelEvaluator.__call__
+
+    def interrupted(self, X):
+        if phases['n'] == stop_after:
+            raise KeyboardInterrupt
+        phases['n'] += 1
+        return real_call(self, X)
+
+    ModelEvaluator.__call__ = interrupted
+    try:
+        return reproduce.run_abc(reproduce.BSC_NAMES, reproduce.BSC_LOWER, reproduce.BSC_UPPER,
+                                 reproduce.BSC_LOG, spec, seed=5, colony=6, cycles=3, journal=journal)
+    finally:
+        ModelEvaluator.__call__ = real_call
+
+
+def _same_run(a: dict, b: dict) -> None:
+    assert {k: v for k, v in a.items() if k != 'wall_s'} == {k: v for k, v in b.items() if k != 'wall_s'}
+
+
+def test_journal_resumes_an_interrupted_abc_run_bit_for_bit(tmp_path: Path) -> None:
+    import pytest
+
+    whole = _tiny_abc()
+    run = Run('table2', 'canonical_s5', 'abc', {'seed': 5})
+    store = Store(tmp_path, 'code', resume=False)
+    with pytest.raises(KeyboardInterrupt):
+        _tiny_abc(store.journal(run), stop_after=4)
+    path = store.journal_path(run)
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + 4 and json.loads(lines[0]) == {'key': run.key('code')}
+    # a kill while writing the next line leaves half a line: ignored
+    path.write_text(path.read_text() + '{"x": "ab", "f": ["0x1.')
+    journal = Store(tmp_path, 'code', resume=True).journal(run)
+    resumed = _tiny_abc(journal)
+    _same_run(resumed, whole)
+    assert journal.replayed == 4 and journal.replayed_episodes == 3 * 4  # 3 food sources a phase
+    n_phases = len(path.read_text().splitlines()) - 1
+    assert n_phases > 4 and n_phases == len(resumed['history']['cycle']) * 2 + 1 + sum(
+        resumed['history']['scouts'])  # init, employed + onlooker per cycle, the scouts
+    Store(tmp_path, 'code', resume=False).put(run, resumed)  # the result replaces the journal
+    assert not path.exists()
+
+
+def test_journal_of_other_inputs_or_without_resume_is_not_replayed(tmp_path: Path) -> None:
+    import pytest
+
+    run = Run('table2', 'canonical_s5', 'abc', {'seed': 5})
+    with pytest.raises(KeyboardInterrupt):
+        _tiny_abc(Store(tmp_path, 'code', resume=False).journal(run), stop_after=3)
+    for store in (Store(tmp_path, 'other code', resume=True), Store(tmp_path, 'code', resume=False)):
+        j = store.journal(run)
+        assert j.entries == [] and not j.replaying
+    # a journal whose phases are not this run's (another seed under the same key) is dropped where it
+    # parts: the run is computed and gives its own result
+    j = Store(tmp_path, 'code', resume=True).journal(run)
+    assert len(j.entries) == 3
+    spec = reproduce.spec_for(reproduce.BSC_LAW, 'step_0.2', 0.5, dict(reproduce.PAPER_REREAD))
+    other = reproduce.run_abc(reproduce.BSC_NAMES, reproduce.BSC_LOWER, reproduce.BSC_UPPER,
+                              reproduce.BSC_LOG, spec, seed=6, colony=6, cycles=3, journal=j)
+    fresh = reproduce.run_abc(reproduce.BSC_NAMES, reproduce.BSC_LOWER, reproduce.BSC_UPPER,
+                              reproduce.BSC_LOG, spec, seed=6, colony=6, cycles=3)
+    _same_run(other, fresh)
+    assert j.replayed == 0
+
+
+def test_progress_counts_journal_replay_as_resumed_work() -> None:
+    clock, out = Clock(), io.StringIO()
+    runs = _runs()
+    p = Progress(runs, stream=out, clock=clock)
+    p.start(runs[0])
+    p.advance(runs[0], 0.5, True)             # half of it replayed from its journal, at once
+    clock.now = 10.0
+    p.advance(runs[0], 0.75)                  # then 2.5 units computed in 10 s: 4 s a unit
+    assert abs(p.eta() - 4.0 * (2.5 + 10 + WORK_WEIGHT['hil'])) < 1e-9
+    p.finish(runs[0])
+    assert p.resumed_work == 5.0 and p.computed_work == 5.0 and p.resumed == 0
+
+
+def test_eta_uses_each_laws_own_rate_once_measured() -> None:
+    """A bang-bang law's episodes cost many times a smooth one's: the ETA takes each law's rate."""
+    clock = Clock()
+    a1, a2 = (Run('table2', n, 'abc', {'law': 'slow'}, 10.0) for n in ('a1', 'a2'))
+    b = Run('tune', 'b', 'abc', {'law': 'fast'}, 10.0)
+    assert a1.group == 'abc:slow' and Run('hil', 'x', 'hil', {}).group == 'hil'
+    p = Progress([a1, a2, b], stream=io.StringIO(), clock=clock)
+    p.start(a1)
+    clock.now = 10.0
+    p.advance(a1, 0.5)                        # 2 s a unit: the other law not measured yet, at that rate
+    assert abs(p.eta() - 2.0 * (5 + 10 + 10)) < 1e-9
+    clock.now = 20.0
+    p.finish(a1)
+    p.start(b)
+    clock.now = 21.0
+    p.advance(b, 0.5)                         # the fast law: 0.2 s a unit; the slow one stays at 2 s
+    assert abs(p.eta() - (2.0 * 10 + 0.2 * 5)) < 1e-9
