@@ -1,10 +1,10 @@
-"""`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on the smoke
-budget (``--quick``): an uninterrupted run, a run SIGKILLed midway through its ABC runs (three runs
+"""`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on the smoke budget
+(``--quick --duration 1``): an uninterrupted run, a run SIGKILLed midway through its ABC runs (three runs
 finished, the next one some phases into its journal) and resumed with ``--resume``, a run interrupted
 (Ctrl-C: SIGINT, so its plant and controller nodes are stopped) during its HIL episodes and resumed, and a
 run spread over a real Dask cluster (a scheduler and two workers as processes on 127.0.0.1) give the same
-results.json bit for bit (all but the volatile keys: date, wall times, machine, how it ran); a resumed
-run computes none of the episodes scored before the kill; the report's derived numbers recompute from
+results.json bit for bit (all but the volatile keys: date, wall times, machine, how it ran); a resumed run
+computes none of the episodes scored before the kill; the report's derived numbers recompute from
 results.json (``--check``); the progress line is printed; the figures have their transient columns.
 
 The Dask run and its reference skip the HIL stage (``--skip-hil``: the HIL episodes share one rig and
@@ -26,8 +26,10 @@ from daskutil import Cluster
 from ehss_lab import reproduce
 from rosutil import ROOT, ManagedProcess, ros_env
 
-#: the smoke budget (reproduce.QUICK): 2 seeds x 2 phi rules + 7 tunes of colony 10, 2-3 cycles, 4 s episodes
-BUDGET = ['--quick']
+#: the smoke budget (reproduce.QUICK: 2 seeds x 2 phi rules + 7 tunes of colony 10, 2-3 cycles) with 1 s
+#: episodes instead of 4 s (the 4 x 24 HIL episodes of this module then fit the 5-min test timeout on a
+#: loaded 2-vCPU VM)
+BUDGET = ['--quick', '--duration', '1']
 ABC_RUNS = 2 * 2 + 3 + 4
 CLI = ROOT / 'tools' / 'ehss_cli' / 'main.py'
 
@@ -44,8 +46,10 @@ def _reproduce(out: Path, *extra: str, timeout: float = 900) -> str:
 
 
 def _numbers(out: Path) -> str:
-    """results.json without its volatile keys, as JSON text (floats written exactly: repr)."""
-    return json.dumps(reproduce.numbers(json.loads((out / 'results.json').read_text())), sort_keys=True)
+    """results.json without its volatile keys, as JSON text (floats written exactly: repr); the report
+    folder's own path (in the bag paths) written as OUT."""
+    text = json.dumps(reproduce.numbers(json.loads((out / 'results.json').read_text())), sort_keys=True)
+    return text.replace(str(out), 'OUT')
 
 
 def _stored(out: Path, stage: str) -> list[dict]:
@@ -109,6 +113,7 @@ def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> 
     assert any('best point is not its history' in p for p in problems), problems
 
 
+@pytest.mark.timeout(600)  # three pipeline runs: killed, resumed, resumed again
 def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path) -> None:
     out = tmp_path / 'killed'
     proc = ManagedProcess(_argv(out), ros_env({'PYTHONUNBUFFERED': '1'}), tmp_path / 'killed.log', 900)
@@ -153,7 +158,8 @@ def test_interrupted_during_hil_then_resumed_gives_the_same_numbers(uninterrupte
         proc.stop()
     hil = len(_stored(out, 'hil'))
     assert 5 <= hil < 24 and not (out / 'results.json').exists(), proc.tail()
-    assert f'continue with `tools/ehss reproduce --quick --out {out} --resume`' in proc.tail(), proc.tail()
+    assert f'continue with `tools/ehss reproduce --quick --duration 1 --out {out} --resume`' in proc.tail(), \
+        proc.tail()
     log = _reproduce(out, '--resume')
     data = json.loads((out / 'results.json').read_text())
     assert data['run']['resumed_runs'] == ABC_RUNS + 24 + hil, log

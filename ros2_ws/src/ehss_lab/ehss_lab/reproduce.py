@@ -20,13 +20,15 @@ Stages (every number lands in docs/results/results.json):
 
 The runs of stages 1-3 are independent units (``ehss_lab.runs``): each finished run's result is stored
 under ``OUT/runs/`` with a key of its inputs and the code's fingerprint, so ``--resume`` continues an
-interrupted reproduction with the same numbers; ``--dask tcp://HOST:PORT`` sends the ABC runs and the
+interrupted reproduction with the same numbers (an ABC run in progress resumes at its last scored phase,
+from its journal); ``--dask tcp://HOST:PORT`` sends the ABC runs and the
 model episodes to a Dask cluster (same numbers); the HIL episodes share one rig and run here. One
 overall progress line (stage, runs done / total, ETA) is printed.
 
 Usage: tools/ehss reproduce [--quick | budget options] [--resume] [--dask ADDR] [--out DIR] (see
 --help). The figures come from the caller's ``make_report(bags, labels, png, title)`` and
-``plot_convergence(series, png, title)`` (the plot tool's), passed to ``main``.
+``plot_convergence(series, png, title)`` (the plot tool's), passed to :func:`run`
+(``tools/ehss_cli/reproduce.py``).
 """
 
 from __future__ import annotations
@@ -95,7 +97,8 @@ QUICK = Settings(colony=10, cycles=3, seeds=(1, 2), duration=4.0, tune_cycles=3,
 
 #: keys of results.json that differ between two runs of the same inputs (time, machine, how it ran);
 #: everything else is the same bit for bit, however the run was split (``--resume``, ``--dask``)
-VOLATILE_KEYS = frozenset({'date', 'wall_s', 'machine', 'run'})
+#: (a HIL episode's result carries its wall time, lockstep time and collector CPU time)
+VOLATILE_KEYS = frozenset({'date', 'wall_s', 'machine', 'run', 'wall_time', 'lockstep_s', 'collect_cpu_s'})
 
 
 def log(msg: str) -> None:
@@ -915,11 +918,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     budget.add_argument('--duration', type=float, default=None, help='episode length [s] (full: 20)')
     ap.add_argument('--out', type=Path, default=None, help='report folder (default docs/results)')
     ap.add_argument('--resume', action='store_true',
-                    help='reuse the finished runs stored under OUT/runs/ by an earlier (interrupted) run of '
-                         'the same inputs and code; gives the same numbers as an uninterrupted run')
+                    help='continue an interrupted run (Ctrl-C, kill): reuse the finished runs and the scored '
+                         'ABC phases stored under OUT/runs/ for the same inputs and code; the same numbers '
+                         'as an uninterrupted run (give the same budget options)')
     ap.add_argument('--dask', metavar='tcp://HOST:PORT', default=None,
-                    help='run the independent ABC runs and model episodes on this Dask scheduler (same '
-                         'numbers as in-process); the HIL episodes stay here')
+                    help='run the independent ABC runs and model episodes on this Dask scheduler, one task '
+                         'each (same numbers as in-process); the HIL episodes stay here')
     ap.add_argument('--skip-hil', action='store_true', help='model runs only (no ROS episodes, no bags)')
     ap.add_argument('--report-only', action='store_true',
                     help='rewrite README.md from OUT/results.json (figures and scores again from the bags '
@@ -1011,6 +1015,10 @@ def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: Plo
                 print(f'reproduce: {exc}', file=sys.stderr)
                 return 2
             progress.note(f'Dask scheduler {args.dask}: {dask.workers()} worker(s)')
+        stored = sorted((out / 'runs').glob('*/*.json')) if not args.resume else []
+        if stored:
+            progress.note(f'{len(stored)} runs stored under {out / "runs"} by an earlier run are not reused '
+                          '(no --resume): computing every run again')
         runner = Runner(store, progress, dask)
         data: dict = {'quick': args.quick, 'options': _options(args),
                       'date': time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime()),
