@@ -15,5 +15,6 @@ LAW_KERNEL_VERSIONS: dict[str, int] = {
     'backstepping_paper': 1,
 }
 
-#: the closed-loop simulator and the model evaluator (tick loop, hold, objective and metrics)
-CLOSED_LOOP_KERNEL_VERSION: int = 1
+#: the closed-loop simulator and the model evaluator (tick loop, hold, objective and metrics); 2: the plant's
+#: integrator step carried from tick to tick, the lane-parallel objective-only evaluator (same bits)
+CLOSED_LOOP_KERNEL_VERSION: int = 2
