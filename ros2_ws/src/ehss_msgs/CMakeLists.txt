@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlantState.msg"
   "msg/Reference.msg"
   "msg/ControllerState.msg"
+  "msg/FmuOutputs.msg"
   "srv/ResetPlant.srv"
   "srv/StepPlant.srv"
   "srv/SetPlantState.srv"

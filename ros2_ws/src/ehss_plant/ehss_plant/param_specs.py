@@ -11,6 +11,7 @@ from ehss_common.params import ParamTable, Spec
 from ehss_common.params import check_value as _check_value
 from ehss_common.qos import QOS_SPECS
 
+from .fmu_plant import DEFAULT_INPUT, DEFAULT_LOAD_PRESSURE, DEFAULT_POSITION, DEFAULT_VELOCITY
 from .model import DISTURBANCE_KINDS, TEMPERATURE_KINDS, PlantParams
 from .session import MAX_COMMAND_AGE
 
@@ -121,7 +122,40 @@ NODE_SPECS: tuple[Spec, ...] = (
     Spec('summary_path', '', 'write the shutdown summary as JSON to this file (empty = do not)'),
 )
 
-ALL_SPECS: dict[str, Spec] = {s.name: s for s in PLANT_SPECS + NODE_SPECS}
+#: the plant model (docs/fmu.md): the built-in kernel or an FMU, and the FMU's mapping onto the plant
+MODEL_SPECS: tuple[Spec, ...] = (
+    Spec('model', 'ehss', 'plant model: ehss = the built-in kernel | fmu = the co-simulation FMU of fmu_path '
+         '(one doStep a tick)', choices=('ehss', 'fmu'), read_only=True),
+    Spec('fmu_path', '', 'model fmu: the FMI 2.0 / 3.0 co-simulation FMU file', read_only=True),
+    Spec('fmu_input', DEFAULT_INPUT, 'model fmu: the real input the valve current [A] drives ("" = none)',
+         read_only=True),
+    Spec('fmu_position', DEFAULT_POSITION, 'model fmu: the output published as position [m] ("" = NaN)',
+         read_only=True),
+    Spec('fmu_velocity', DEFAULT_VELOCITY, 'model fmu: the output published as velocity [m/s] ("" = NaN)',
+         read_only=True),
+    Spec('fmu_load_pressure', DEFAULT_LOAD_PRESSURE, 'model fmu: the output published as load pressure [Pa] '
+         '("" = NaN)', read_only=True),
+    Spec('fmu_acceleration', '', 'model fmu: the output published as acceleration [m/s^2] ("" = NaN)',
+         read_only=True),
+    Spec('fmu_stop_time', 0.0, 'model fmu: stop time told to the FMU at initialisation (0 = none)', 's', 0.0,
+         1e9, read_only=True),
+    Spec('publish_fmu_outputs', True, 'model fmu: publish every FMU output each tick on fmu_outputs '
+         '(ehss_msgs/FmuOutputs)'),
+)
+
+#: the ros2_control path: topic_based_ros2_control's JointStateTopicSystem protocol (docs/fmu.md)
+JOINT_TOPIC_SPECS: tuple[Spec, ...] = (
+    Spec('joint_state_topic', False, "also speak topic_based_ros2_control's protocol: joint states on "
+         'joint_states_topic, the valve current from the effort of JointState commands on '
+         'joint_commands_topic', read_only=True),
+    Spec('joint_states_topic', '/robot_joint_states', 'joint_state_topic: states topic '
+         '(sensor_msgs/JointState)', read_only=True),
+    Spec('joint_commands_topic', '/robot_joint_commands', 'joint_state_topic: commands topic '
+         '(sensor_msgs/JointState, effort = valve current [A]; QoS depth 1)', read_only=True),
+    Spec('joint_name', 'piston', 'joint_state_topic: the joint name in states and commands', read_only=True),
+)
+
+ALL_SPECS: dict[str, Spec] = {s.name: s for s in PLANT_SPECS + NODE_SPECS + MODEL_SPECS + JOINT_TOPIC_SPECS}
 PLANT_NAMES: tuple[str, ...] = tuple(s.name for s in PLANT_SPECS)
 
 
@@ -183,4 +217,4 @@ def validate_plant(values: dict) -> str:
     return _cross(values)
 
 
-TABLE = ParamTable(PLANT_SPECS + NODE_SPECS, cross=_cross)
+TABLE = ParamTable(PLANT_SPECS + NODE_SPECS + MODEL_SPECS + JOINT_TOPIC_SPECS, cross=_cross)

@@ -68,7 +68,17 @@ class PlantNode(Node):
         self._plant_values = {n: values[n] for n in PLANT_NAMES}
         self._cfg = {s.name: values[s.name] for s in NODE_SPECS}
         cfg = self._cfg
-        self.session = PlantSession(params_from_values(self._plant_values), mode=self.mode,
+        # plant model and command paths beyond the built-in ones (model:=fmu: fmu_node.py; joint_state_topic:
+        # joint_state_topic.py): each is called at the hooks below (published, take, after_tick, reports)
+        self.extensions: list = []
+        self.fmu = None
+        make_session = PlantSession
+        if values['model'] == 'fmu':
+            from .fmu_node import FmuIO
+            self.fmu = FmuIO(self, values)   # refused: StartupError with the reason (exit 2)
+            self.extensions.append(self.fmu)
+            make_session = self.fmu.make_session
+        self.session = make_session(params_from_values(self._plant_values), mode=self.mode,
                                     command_limit=cfg['command_limit'],
                                     delay_ticks=cfg['command_delay_ticks'], timing=cfg['command_timing'],
                                     watchdog_timeout=cfg['watchdog_timeout'],
@@ -84,6 +94,9 @@ class PlantNode(Node):
         self.sub_cmd = None if composed else self.create_subscription(
             ValveCommand, 'valve_command', self._on_command_bytes, qos, raw=True)
         self._subs = [] if composed else [self.sub_cmd]
+        if values['joint_state_topic'] and not composed:
+            from .joint_state_topic import JointStateTopic
+            self.extensions.append(JointStateTopic(self, values, qos))
         self.create_service(ResetPlant, 'ehss_plant/reset', self._srv_reset)
         self.create_service(StepPlant, 'ehss_plant/step', self._srv_step)
         self.create_service(SetPlantState, 'ehss_plant/set_state', self._srv_set_state)
@@ -153,6 +166,8 @@ class PlantNode(Node):
         if cfg['publish_joint_states']:
             self._pub('joint', self.pub_joint)(wire.JOINT_STATE.pack(sec, nsec, sample[2], sample[3],
                                                                      s.params.S * sample[4]))
+        for ext in self.extensions:
+            ext.published(sample, sec, nsec)
         return sample, sec, nsec
 
     def _pub(self, key: str, publisher):
@@ -275,6 +290,8 @@ class PlantNode(Node):
         elif self._controller_driving() and s.waiting:
             resp.result = self._result(Result.RESULT_INCORRECT_STATE,
                                        'a controller drives the plant; set paused:=true first')
+        elif getattr(s, 'set_state_refusal', ''):
+            resp.result = self._result(Result.RESULT_FEATURE_UNSUPPORTED, s.set_state_refusal)
         else:
             s.set_state(req.position, req.velocity, req.load_pressure, req.reset_step)
             resp.result = self._result(Result.RESULT_OK)
@@ -308,6 +325,8 @@ class PlantNode(Node):
             out['on_time_fraction'] = c['on_time_commands'] / c['ticks'] if c['ticks'] else None
             out['accounting_consistent'] = s.consistent()
         out['latency_us'] = self.loop.latency_summary()
+        for ext in self.extensions:
+            out.update(ext.summary())
         out['jit_compiled_after_ready'] = self.jit.compiled_since() if self._started else {}
         return out
 
@@ -328,7 +347,12 @@ class PlantNode(Node):
         }
         conflicts = PublisherWatch.lines(self.pub_watch.check())   # ERROR on /diagnostics while any
         vals['publisher_conflicts'] = self.pub_watch.conflicts
-        problems = conflicts + self._warnings(c)
+        ext_warnings: list[str] = []
+        for ext in self.extensions:   # FMU / joint-state topic: their errors count as ERROR
+            errors, warnings = ext.problems()
+            conflicts, ext_warnings = conflicts + errors, ext_warnings + warnings
+            vals.update(ext.summary())
+        problems = conflicts + self._warnings(c) + ext_warnings
         level = (DiagnosticStatus.ERROR if conflicts else DiagnosticStatus.WARN if problems
                  else DiagnosticStatus.OK)
         st = DiagnosticStatus(name=f'{self.get_name()}: plant loop',
@@ -410,6 +434,8 @@ class PlantNode(Node):
         stack.callback(self._raw.clear)
 
     def _take_commands(self) -> None:
+        for ext in self.extensions:
+            ext.take(self._deadline_ns)
         if self.sub_cmd is None:
             return
         h, t = self.sub_cmd.handle, self.sub_cmd.msg_type
@@ -445,6 +471,13 @@ class PlantNode(Node):
         dispatches the controller node's ``services`` (its reset and parameter services)."""
         self._answer = answer
         self._extra_services = list(services)
+
+    def destroy_node(self) -> None:
+        """Release the extensions (an FMU instance and its extracted files), then the node."""
+        for ext in getattr(self, 'extensions', ()):
+            ext.close()
+        self.extensions = []
+        super().destroy_node()
 
     def run(self, executor, context=None) -> None:
         """Run the selected loop until the context shuts down."""
@@ -705,6 +738,8 @@ class RealtimeLoop:
         node._take_commands()
         trips = s.c['watchdog_trips']
         s.rt_tick(wake, deadline)
+        for ext in node.extensions:
+            ext.after_tick()
         if s.c['watchdog_trips'] != trips:
             node.get_logger().warning(f'no good command for {s.watchdog_timeout} s: valve closed (u = 0)')
         sample, sec, nsec = node.publish_state()
