@@ -11,8 +11,10 @@ from collections.abc import Mapping
 
 from ehss_common.params import ParamTable, Spec
 
-#: what the lab publishes (relative names resolve in the node's namespace, default /ehss)
-LAB_TOPICS = ['joint_states', 'plant_state', 'valve_command', 'reference', 'controller_state', '/clock']
+#: what the lab publishes (relative names resolve in the node's namespace, default /ehss; fmu_outputs only
+#: with an FMU plant, docs/fmu.md)
+LAB_TOPICS = ['joint_states', 'plant_state', 'valve_command', 'reference', 'controller_state', '/clock',
+              'fmu_outputs']
 #: the topics every run of the lab publishes (both plant modes; /clock only in lockstep): the recorder
 #: says "ready" once each of them is matched (parameter ``expect``)
 RUN_TOPICS = ['joint_states', 'plant_state', 'valve_command', 'reference', 'controller_state']

@@ -46,10 +46,11 @@ LAB_TYPES = {
     'reference': 'ehss_msgs/msg/Reference',
     'controller_state': 'ehss_msgs/msg/ControllerState',
     'clock': 'rosgraph_msgs/msg/Clock',
+    'fmu_outputs': 'ehss_msgs/msg/FmuOutputs',
 }
 #: ehss_msgs types whose field after the header is ``uint64 step`` (gap detection)
 STEP_TYPES = {'ehss_msgs/msg/PlantState', 'ehss_msgs/msg/ValveCommand', 'ehss_msgs/msg/Reference',
-              'ehss_msgs/msg/ControllerState'}
+              'ehss_msgs/msg/ControllerState', 'ehss_msgs/msg/FmuOutputs'}
 
 
 def step_of(data: bytes) -> int:
