@@ -28,6 +28,7 @@ SUBCOMMANDS = {
     'replay': 'replay',
     'live': 'live',
     'resim': 'resim',
+    'fmu': 'fmu',
     'plot': 'plot',
     'study': 'study',
     'reproduce': 'reproduce',

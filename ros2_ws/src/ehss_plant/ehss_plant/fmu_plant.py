@@ -327,7 +327,10 @@ class FmuModel:
         instance is freed): instantiate, parameters, initialisation mode, outputs read."""
         from fmpy.simulation import instantiate_fmu
         self.free()
-        self._fmu = instantiate_fmu(self._unzipdir, self.md, 'CoSimulation')
+        if self._fmu is None:   # the library is loaded once; an instance per episode
+            self._fmu = instantiate_fmu(self._unzipdir, self.md, 'CoSimulation')
+        else:
+            self._fmu.instantiate()
         self._component_ok = True
         f = self._fmu
         stop = self.stop_time if self.stop_time > 0 else None
@@ -427,25 +430,22 @@ class FmuModel:
 
     # ------------------------------------------------------------------ end
     def free(self) -> None:
-        """Terminate and free the instance (if any)."""
-        f, self._fmu = self._fmu, None
-        if f is None:
+        """Terminate and free the instance (if any); the library stays loaded."""
+        f = self._fmu
+        if f is None or not self._component_ok:
             return
         self._component_ok = False
-        for call in (f.terminate, f.freeInstance):
-            try:
-                call()
-            except Exception:  # noqa: BLE001 - an FMU in error may refuse terminate
-                if call == f.freeInstance:
-                    break
         try:
-            f.freeLibrary()
-        except Exception:  # noqa: BLE001
+            f.terminate()
+        except Exception:  # noqa: BLE001 - an FMU in error may refuse terminate; free it all the same
             pass
+        f.freeInstance()
 
     def close(self) -> None:
-        """Free the instance and delete the extracted files."""
+        """Free the instance and delete the extracted files (the library stays mapped: unloading an
+        FMU that embeds an interpreter, as pythonfmu's do, can corrupt the process)."""
         self.free()
+        self._fmu = None
         shutil.rmtree(self._unzipdir, ignore_errors=True)
 
 

@@ -1,0 +1,118 @@
+"""The lab's plant as an FMU (``tools/ehss fmu export``): fmpy's validation passes, ``fmpy.simulate_fmu``
+of it is the built-in kernel's trajectory bit for bit (with random disturbance and sensor noise too), and
+the plant node running it (``model:=fmu``) gives the built-in plant's lockstep episode and objective for
+the default law."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+from rclpy.parameter import Parameter
+
+from ehss_plant.fmu_export import OUTPUTS
+from ehss_plant.model import PlantParams
+from ehss_plant.session import PlantSession
+from rosutil import ROOT
+
+DT = 1e-3
+SCENARIO = dict(disturbance='random', dist_amplitude=0.01, dist_freq=100.0, noise_position=1e-4,
+                noise_velocity=1e-3, noise_pressure=1e4, seed=7, spool_tau=0.002)
+
+
+@pytest.fixture(scope='module')
+def plant_fmu(tmp_path_factory):
+    out = tmp_path_factory.mktemp('export') / 'ehss_plant.fmu'
+    r = subprocess.run([str(ROOT / 'tools' / 'ehss'), 'fmu', 'export', '-o', str(out)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and 'wrote' in r.stdout
+    return out
+
+
+@pytest.fixture(scope='module')
+def scenario_fmu(tmp_path_factory):
+    from ehss_plant.fmu_export import export
+    return export(tmp_path_factory.mktemp('export_sc') / 'scenario.fmu', PlantParams(**SCENARIO))
+
+
+def test_fmpy_validation_and_dump_pass(plant_fmu, capsys):
+    assert validate_fmu(str(plant_fmu)) == []
+    md = fmpy.read_model_description(str(plant_fmu), validate=True)
+    assert md.fmiVersion == '2.0' and md.coSimulation is not None and md.modelExchange is None
+    names = {v.name: v for v in md.modelVariables}
+    assert names['valve_current'].causality == 'input' and names['kl'].variability == 'tunable'
+    assert names['kl'].unit == 'N/m' and float(names['kl'].start) == PlantParams().kl
+    assert names['dt'].variability == 'fixed'
+    fmpy.dump(str(plant_fmu))
+    assert 'valve_current' in capsys.readouterr().out
+
+
+def _session_trajectory(params: PlantParams, us: np.ndarray) -> np.ndarray:
+    """The built-in plant's published fields (plant_state order after time) for commands ``us``."""
+    s = PlantSession(params, mode='lockstep')
+    rows = []
+    for k in range(len(us) + 1):
+        smp = s.sample()
+        rows.append([smp[2], smp[3], smp[4], smp[5], smp[6], smp[8], smp[9], smp[10], smp[11], smp[12],
+                     smp[13], smp[14]])
+        if k < len(us):
+            s.integrate(float(us[k]))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize('which', ['default', 'scenario'])
+def test_simulate_fmu_is_the_kernel_bit_for_bit(plant_fmu, scenario_fmu, which):
+    path, params = (plant_fmu, PlantParams()) if which == 'default' else (scenario_fmu, PlantParams(**SCENARIO))
+    n = 1500
+    us = np.where(np.arange(n + 1) % 400 < 200, 0.01, -0.008) * (1 + 0.1 * np.sin(np.arange(n + 1)))
+    sig = np.array([(k * DT, us[k]) for k in range(n + 1)], dtype=[('time', np.float64),
+                                                                   ('valve_current', np.float64)])
+    r = fmpy.simulate_fmu(str(path), fmi_type='CoSimulation', output_interval=DT, stop_time=n * DT,
+                          input=sig)
+    names = [o[0] for o in OUTPUTS]
+    got = np.column_stack([r[c] for c in names])
+    want = _session_trajectory(params, us[:n])
+    assert np.array_equal(got, want)
+    assert np.max(np.abs(got[:, names.index('true_position')])) > 1e-3   # it moved
+
+
+def _episode(context, n: int, fmu=None) -> dict:
+    from ehss_controller.rig import ComposedRig
+    over = [Parameter('mode', value='lockstep')]
+    if fmu is not None:
+        over += [Parameter('model', value='fmu'), Parameter('fmu_path', value=str(fmu))]
+    rig = ComposedRig(context, namespace='/fmu_export_test', plant_overrides=over)
+    try:
+        first = rig.run_episode(n)
+        again = rig.run_episode(n)      # reset -> the same episode
+        for k in first:
+            assert np.array_equal(first[k], again[k]), k
+        return first
+    finally:
+        rig.destroy_node()
+
+
+def test_plant_node_running_the_fmu_gives_the_built_in_objective(ros_context, plant_fmu):
+    from ehss_controller.objective import objective
+    context, _executor = ros_context
+    n = 2000
+    builtin = _episode(context, n)
+    fmu = _episode(context, n, plant_fmu)
+    for k in ('position', 'velocity', 'load_pressure', 'true_position', 'u', 'r'):
+        assert np.array_equal(builtin[k], fmu[k]), k
+    t = builtin['time']
+    j_builtin = objective(t, builtin['position'] - builtin['r'], builtin['u'])
+    j_fmu = objective(t, fmu['position'] - fmu['r'], fmu['u'])
+    assert j_fmu == j_builtin and np.isfinite(j_builtin)
+    assert abs(builtin['position'][-1] - builtin['r'][-1]) < 0.01   # the default law tracks
+
+
+def test_export_refuses_bad_parameters(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'fmu', 'export', '-o',
+                        str(tmp_path / 'x.fmu'), '--param', 'nonsense=1'], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "unknown plant parameter 'nonsense'" in r.stderr
