@@ -66,7 +66,8 @@ def _session_trajectory(params: PlantParams, us: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize('which', ['default', 'scenario'])
 def test_simulate_fmu_is_the_kernel_bit_for_bit(plant_fmu, scenario_fmu, which):
-    path, params = (plant_fmu, PlantParams()) if which == 'default' else (scenario_fmu, PlantParams(**SCENARIO))
+    path, params = ((plant_fmu, PlantParams()) if which == 'default' else
+                    (scenario_fmu, PlantParams(**SCENARIO)))
     n = 1500
     us = np.where(np.arange(n + 1) % 400 < 200, 0.01, -0.008) * (1 + 0.1 * np.sin(np.arange(n + 1)))
     sig = np.array([(k * DT, us[k]) for k in range(n + 1)], dtype=[('time', np.float64),

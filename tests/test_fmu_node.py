@@ -16,9 +16,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
-import fmu_models as F
 from ehss_msgs.msg import FmuOutputs, PlantState, Result, ValveCommand
 from ehss_msgs.srv import ResetPlant, SetPlantState
+from ehss_plant import fmu_examples as F
 from rosutil import call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
@@ -141,7 +141,8 @@ def test_fmi2_feedthrough_input_matches_fmpy_and_reset_repeats(ros_context, fmus
     # the FMU has no settable state: set_state is refused with the reason
     cli = rig.node.create_client(SetPlantState, 'ehss_plant/set_state')
     resp = call_service(executor, cli, SetPlantState.Request(position=0.1))
-    assert resp.result.result == Result.RESULT_FEATURE_UNSUPPORTED and 'no settable state' in resp.result.error_message
+    assert resp.result.result == Result.RESULT_FEATURE_UNSUPPORTED
+    assert 'no settable state' in resp.result.error_message
 
 
 @pytest.mark.parametrize('name,out', [('Stair', 'level'), ('Decay', 'x')])
@@ -200,5 +201,17 @@ def test_bad_fmus_exit_2_with_the_reason(fmus):
     assert 'not an FMU' in _refused(['-p', f'fmu_path:={broken}'])
     assert 'no co-simulation interface (only model exchange)' in _refused(['-p', f'fmu_path:={me}'])
     assert 'no binary for this platform' in _refused(['-p', f'fmu_path:={nobin}'])
+    fmi1 = F.fmi_version(feed, d / 'node_fmi1.fmu', '1.0')
+    assert 'is an FMI 1.0 FMU: only FMI 2.0 and 3.0' in _refused(['-p', f'fmu_path:={fmi1}'])
     out = _refused(['-p', f'fmu_path:={feed}'])   # the default mapping names the lab FMU's variables
     assert "fmu_input = 'valve_current': the FMU has no variable of that name (its inputs: u" in out
+    out = _refused(['-p', f'fmu_path:={feed}', '-p', 'fmu_input:=u', '-p', 'fmu_velocity:=speed'])
+    assert "fmu_velocity = 'speed': the FMU has no variable of that name (its outputs: y, position" in out
+    # every doStep fails: refused at start-up by the probe step, nothing started
+    out = _refused(['-p', f'fmu_path:={fmus["Stubborn"]}', '-p', 'fmu_velocity:=position',
+                    '-p', 'fmu_load_pressure:=position'])
+    assert 'the first doStep of 0.001 s fails' in out
+    # a fixed parameter given at start-up that makes the first step fail: refused the same way
+    out = _refused(['-p', f'fmu_path:={feed}', '-p', 'fmu_input:=u', '-p', 'fmu_velocity:=position',
+                    '-p', 'fmu.fail_after:=0.0'])
+    assert 'the first doStep of 0.001 s fails' in out

@@ -27,7 +27,8 @@ MODULE_KEYS = {
     'psutil': 'python3-psutil', 'pytest': 'python3-pytest', 'argcomplete': 'python3-argcomplete',
     'websockets': 'python3-websockets', 'foxglove': 'python3-foxglove-sdk-pip',
     'playwright': 'python3-playwright', 'hypothesis': 'python3-hypothesis', 'zstandard': 'python3-zstandard',
-    'lz4': 'python3-lz4',
+    'lz4': 'python3-lz4', 'fmpy': 'python3-fmpy-pip', 'pythonfmu': 'python3-pythonfmu-pip',
+    'pythonfmu3': 'python3-pythonfmu3-pip',
     # ROS packages that are not on PyPI (so not installed here); their rosdep key is their name
     'launch': 'launch', 'launch_ros': 'launch_ros',
 }

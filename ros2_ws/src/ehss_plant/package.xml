@@ -17,6 +17,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- model:=fmu (fmpy) and tools/ehss fmu export / the example FMUs (pythonfmu, pythonfmu3): pip keys -->
+  <exec_depend>python3-fmpy-pip</exec_depend>
+  <exec_depend>python3-pythonfmu-pip</exec_depend>
+  <exec_depend>python3-pythonfmu3-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <export>

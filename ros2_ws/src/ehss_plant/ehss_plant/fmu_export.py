@@ -173,6 +173,31 @@ def _fmi_unit(unit: str) -> str:
     return unit.replace(' ', '.').replace('^', '')
 
 
+def _start_text(start: object) -> str:
+    if isinstance(start, bool):
+        return 'true' if start else 'false'
+    return repr(start) if isinstance(start, float) else str(start)
+
+
+def _annotate(sv: ET.Element, unit: str, desc: str, lo, hi, units: set[str]) -> None:
+    """Description, unit and range of one ScalarVariable (units used are collected in ``units``)."""
+    if desc:
+        sv.set('description', desc)
+    typ = sv[0]
+    if typ.tag == 'Real':
+        if unit:
+            units.add(_fmi_unit(unit))
+            typ.set('unit', _fmi_unit(unit))
+        bounds = (None if lo is None else repr(float(lo)), None if hi is None else repr(float(hi)))
+    elif typ.tag == 'Integer':
+        bounds = (None if lo is None else str(int(lo)), None if hi is None else str(int(min(hi, 2**31 - 1))))
+    else:
+        bounds = (None, None)
+    for key, text in zip(('min', 'max'), bounds, strict=True):
+        if text is not None:
+            typ.set(key, text)
+
+
 def _patch_model_description(xml: str, params: dict[str, tuple]) -> str:
     """Units, ranges, descriptions and start values pythonfmu does not write; InitialUnknowns for the
     calculated outputs (fmpy's validation asks for them)."""
@@ -181,40 +206,19 @@ def _patch_model_description(xml: str, params: dict[str, tuple]) -> str:
     info = {n: (p[3], p[4], p[5], p[6]) for n, p in params.items()}
     info[INPUT[0]] = (INPUT[1], INPUT[2], None, None)
     info.update({n: (u, d, None, None) for n, u, d in OUTPUTS})
-    variables = root.find('ModelVariables')
     index = {}
-    for i, sv in enumerate(variables.findall('ScalarVariable'), start=1):
+    for i, sv in enumerate(root.find('ModelVariables').findall('ScalarVariable'), start=1):
         name = sv.get('name')
         index[name] = i
-        if name not in info:
-            continue
-        unit, desc, lo, hi = info[name]
-        if desc:
-            sv.set('description', desc)
-        typ = sv[0]
-        if typ.tag == 'Real':
-            if unit:
-                units.add(_fmi_unit(unit))
-                typ.set('unit', _fmi_unit(unit))
-            if lo is not None:
-                typ.set('min', repr(float(lo)))
-            if hi is not None:
-                typ.set('max', repr(float(hi)))
-        elif typ.tag == 'Integer':
-            if lo is not None:
-                typ.set('min', str(int(lo)))
-            if hi is not None:
-                typ.set('max', str(int(min(hi, 2**31 - 1))))
+        if name in info:
+            _annotate(sv, *info[name], units)
         if name in params:
-            start = params[name][1]
-            typ.set('start', ('true' if start else 'false') if isinstance(start, bool) else
-                    repr(start) if isinstance(start, float) else str(start))
+            sv[0].set('start', _start_text(params[name][1]))
     if units:
         ud = ET.Element('UnitDefinitions')
         for u in sorted(units):
             ET.SubElement(ud, 'Unit', name=u)
-        pos = list(root).index(root.find('CoSimulation')) + 1
-        root.insert(pos, ud)
+        root.insert(list(root).index(root.find('CoSimulation')) + 1, ud)
     structure = root.find('ModelStructure')
     if structure.find('InitialUnknowns') is None:
         iu = ET.SubElement(structure, 'InitialUnknowns')
@@ -243,7 +247,8 @@ def export(out: str | Path, params: PlantParams | None = None) -> Path:
         for mod in ('model.py', 'scenario.py'):
             shutil.copy2(here / mod, carried / mod)
         try:
-            built = Path(FmuBuilder.build_FMU(script, dest=tmp / 'build', project_files=[tmp / 'carried', pfile]))
+            built = Path(FmuBuilder.build_FMU(script, dest=tmp / 'build',
+                                              project_files=[tmp / 'carried', pfile]))
         finally:   # the builder imports the script and leaves its folder on sys.path
             sys.modules.pop(script.stem, None)
             while str(tmp) in sys.path:

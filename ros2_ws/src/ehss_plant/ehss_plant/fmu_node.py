@@ -1,7 +1,8 @@
 """The plant node's FMU side (``model:=fmu``): load the FMU, declare its parameters, publish its outputs.
 
-``FmuIO(node, values)`` opens ``fmu_path`` with the mapping parameters (``fmu_plant.open_fmu``; a refusal
-is a ``StartupError`` with the reason: exit 2, nothing started), declares every tunable/fixed FMU
+``FmuIO(node, values)`` opens ``fmu_path`` with the mapping parameters (``fmu_plant.open_fmu``), takes one
+probe ``doStep`` of a tick (``FmuModel.probe``; a refusal at either is a ``StartupError`` with the reason:
+exit 2, nothing started), declares every tunable/fixed FMU
 parameter as a ROS parameter ``fmu.<name>`` (type, start value, min/max as ranges, unit and description
 from modelDescription; characters a ROS name cannot hold become ``_``), and publishes every output each
 tick on ``fmu_outputs`` (``ehss_msgs/FmuOutputs``). The node dispatches to it (``extensions``); the pure
@@ -74,8 +75,14 @@ class FmuIO:
             raise
         for ros, fmu_name in self._names.items():
             self.model.set_parameter(fmu_name, given[ros])
-        if self.model.values:
-            self.model.initialize()   # the start state with the parameters given at start-up
+        try:
+            if self.model.values:
+                self.model.initialize()   # the start state with the parameters given at start-up
+            self.model.probe(values['dt'])  # one doStep of a tick, then the start state again
+        except FmuRefused as e:
+            self.model.close()
+            node.destroy_node()
+            raise StartupError(f'model fmu refused: {e}') from None
         watch(node, self.table, on_change=self._on_change)
         self.publish_outputs = bool(values['publish_fmu_outputs'])
         self._msg = FmuOutputs(names=list(self.model.output_names))

@@ -173,18 +173,32 @@ def _archive_members(path: str) -> set[str]:
     return names
 
 
+def _fmi_version(path: str) -> str:
+    """The fmiVersion attribute of the FMU's modelDescription.xml ('' when it has none)."""
+    import xml.etree.ElementTree as ET
+    try:
+        with zipfile.ZipFile(path) as z, z.open('modelDescription.xml') as f:
+            for _event, elem in ET.iterparse(f, events=('start',)):
+                return str(elem.get('fmiVersion', ''))   # the root element
+    except ET.ParseError as e:
+        raise FmuRefused(f'{path!r}: its modelDescription.xml is not well-formed XML: {e}') from None
+    return ''
+
+
 def check_fmu(path: str, mapping: FmuMapping):
     """Read ``path`` and check it can run as a plant with ``mapping``; returns fmpy's model description.
 
     Raises ``FmuRefused`` with the reason."""
     import fmpy
     names = _archive_members(path)
+    version = _fmi_version(path)
+    if not (version == '2.0' or version.startswith('3.')):
+        raise FmuRefused(f'{path!r} is an FMI {version or "(no fmiVersion)"} FMU: only FMI 2.0 and 3.0 '
+                         'co-simulation FMUs are supported (export it as FMI 2.0 or 3.0)')
     try:
         md = fmpy.read_model_description(path, validate=False)
     except Exception as e:  # noqa: BLE001 - fmpy raises plain Exceptions for bad XML
         raise FmuRefused(f'{path!r}: its modelDescription.xml cannot be read: {e}') from None
-    if not (md.fmiVersion == '2.0' or md.fmiVersion.startswith('3.')):
-        raise FmuRefused(f'{path!r} is an FMI {md.fmiVersion} FMU: only FMI 2.0 and 3.0 are supported')
     if md.coSimulation is None:
         kinds = [k for k, a in (('model exchange', 'modelExchange'), ('scheduled execution',
                                                                       'scheduledExecution'))
@@ -327,10 +341,7 @@ class FmuModel:
         instance is freed): instantiate, parameters, initialisation mode, outputs read."""
         from fmpy.simulation import instantiate_fmu
         self.free()
-        if self._fmu is None:   # the library is loaded once; an instance per episode
-            self._fmu = instantiate_fmu(self._unzipdir, self.md, 'CoSimulation')
-        else:
-            self._fmu.instantiate()
+        self._fmu = instantiate_fmu(self._unzipdir, self.md, 'CoSimulation')
         self._component_ok = True
         f = self._fmu
         stop = self.stop_time if self.stop_time > 0 else None
@@ -424,33 +435,52 @@ class FmuModel:
         except Exception:  # noqa: BLE001 - an FMU in error may refuse any call
             pass
 
+    def probe(self, dt: float) -> None:
+        """Start-up check: one ``doStep(0, dt)`` with the valve input at 0 A, then a fresh start state.
+        Raises ``FmuRefused`` when that step fails (an FMU that cannot take a single step of the plant's
+        tick is refused before anything starts)."""
+        ok = self.step(0.0, 0.0, dt)
+        failure = self.failure
+        try:
+            self.initialize()
+        except Exception as e:  # noqa: BLE001 - any failure to re-initialise is a refusal
+            raise FmuRefused(f'{self.path!r}: re-initialisation after the first step failed: {e}') from None
+        if not ok:
+            raise FmuRefused(f'{self.path!r}: the first doStep of {dt:g} s fails ({failure}); nothing '
+                             'started')
+
     def output(self, name: str) -> float:
         """A mapped output's present value (NaN when ``name`` is '')."""
         return float(self.outputs[self.index[name]]) if name else math.nan
 
     # ------------------------------------------------------------------ end
     def free(self) -> None:
-        """Terminate and free the instance (if any); the library stays loaded."""
-        f = self._fmu
-        if f is None or not self._component_ok:
+        """Terminate and free the instance (if any)."""
+        f, self._fmu = self._fmu, None
+        if f is None:
             return
         self._component_ok = False
+        for call in (f.terminate, f.freeInstance):
+            try:
+                call()
+            except Exception:  # noqa: BLE001 - an FMU in error may refuse terminate
+                if call == f.freeInstance:
+                    break
         try:
-            f.terminate()
-        except Exception:  # noqa: BLE001 - an FMU in error may refuse terminate; free it all the same
+            f.freeLibrary()
+        except Exception:  # noqa: BLE001
             pass
-        f.freeInstance()
 
     def close(self) -> None:
-        """Free the instance and delete the extracted files (the library stays mapped: unloading an
-        FMU that embeds an interpreter, as pythonfmu's do, can corrupt the process)."""
+        """Free the instance and delete the extracted files."""
         self.free()
-        self._fmu = None
         shutil.rmtree(self._unzipdir, ignore_errors=True)
 
 
 def open_fmu(path: str, mapping: FmuMapping, stop_time: float = 0.0) -> FmuModel:
-    """Check ``path`` (``check_fmu``) and load it; raises ``FmuRefused`` with the reason."""
+    """Check ``path`` (``check_fmu``), load it and initialise an instance; raises ``FmuRefused`` with the
+    reason (an FMU that cannot be instantiated or initialised, e.g. a pythonfmu FMU whose Python
+    dependencies are missing here, is refused too)."""
     md = check_fmu(path, mapping)
     model = FmuModel(path, md, mapping, stop_time)
     try:

@@ -5,18 +5,14 @@ refused with their reason."""
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import fmpy
 import numpy as np
 import pytest
 
+from ehss_plant import fmu_examples as F
 from ehss_plant.fmu_plant import FmuMapping, FmuRefused, FmuSession, check_fmu, open_fmu, step_size
 from ehss_plant.model import PlantParams
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[4] / 'tests'))
-import fmu_models as F  # noqa: E402 - the test FMUs' sources live with the integration tests
 
 DT = 1e-3
 OSC = FmuMapping(input='', position='x', velocity='v', load_pressure='')
@@ -157,6 +153,9 @@ def test_bad_fmus_are_refused_with_their_reason(fmus):
         (F.corrupted(feed, d / 'corrupted.fmu'), FEED, 'damaged'),
         (F.model_exchange_only(feed, d / 'me.fmu'), FEED,
          'no co-simulation interface (only model exchange)'),
+        (F.fmi_version(feed, d / 'fmi1.fmu', '1.0'), FEED, 'is an FMI 1.0 FMU: only FMI 2.0 and 3.0'),
+        (F.rewrite(feed, d / 'badxml.fmu', xml=lambda t: t.replace('</fmiModelDescription>', '')), FEED,
+         'its modelDescription.xml cannot be read'),
         (F.rewrite(feed, d / 'nobin.fmu', drop_prefix='binaries/linux64'), FEED,
          'no binary for this platform'),
         (feed, FmuMapping(input='valve_current', position='position', velocity='y', load_pressure=''),
@@ -179,3 +178,17 @@ def test_step_size_is_fmpys_arithmetic():
     for k in (0, 1, 7, 999, 123456):
         t, h = step_size(k, DT)
         assert t == 0.0 + k * DT and h == (k + 1) * DT - k * DT
+
+
+def test_an_fmu_whose_first_dostep_fails_is_refused_by_the_probe(fmus):
+    model = open_fmu(str(fmus['Stubborn']), FmuMapping(position='position', velocity='', load_pressure=''))
+    try:
+        with pytest.raises(FmuRefused) as e:
+            model.probe(DT)
+        assert 'the first doStep of 0.001 s fails' in str(e.value) and 'discard' in str(e.value)
+    finally:
+        model.close()
+    good = open_fmu(str(fmus['Feedthrough']), FEED)
+    good.probe(DT)                 # a good FMU passes and is back at its start state
+    assert good.output('position') == 0.0 and not good.failure
+    good.close()

@@ -1,5 +1,7 @@
-"""FMUs the FMU tests build themselves: Python slave classes packaged with pythonfmu (FMI 2.0) and
-pythonfmu3 (FMI 3.0), plus damaged variants of them (zip surgery). Nothing is downloaded.
+"""Example FMUs built here from Python classes (pythonfmu for FMI 2.0, pythonfmu3 for FMI 3.0), and
+damaged copies of an FMU (zip and modelDescription surgery): what the FMU tests run and what a user can
+try ``model:=fmu`` with before bringing an FMU of their own (docs/fmu.md). Nothing is downloaded;
+``build(name, dir)`` needs pythonfmu / pythonfmu3 (requirements.txt).
 
 - ``Oscillator`` (FMI 2.0, no inputs): x'' = -w^2 x, each step an exact rotation, so position and velocity
   are A cos(w t), -A w sin(w t) to rounding (analytic solution).
@@ -7,9 +9,14 @@ pythonfmu3 (FMI 3.0), plus damaged variants of them (zip surgery). Nothing is do
   position' = u, load_pressure = 2 u; a failing variant discards every step from ``fail_after`` s on.
 - ``Stair`` (FMI 3.0, time events): counter += 1 at every multiple of 0.1 s (an internal time event).
 - ``Decay`` (FMI 3.0, no inputs): x' = -k x, exact per step: x0 exp(-k t).
+- ``Stubborn`` (FMI 2.0, one input): every ``doStep`` fails (returns fmi2Discard): refused at start-up.
+
+Damaged copies: ``truncated``, ``corrupted`` (CRC errors), ``model_exchange_only``, ``rewrite`` (members
+dropped, e.g. the binaries; modelDescription edited), ``fmi_version`` (another fmiVersion).
 """
 from __future__ import annotations
 
+import re
 import shutil
 import textwrap
 import zipfile
@@ -140,8 +147,25 @@ class Decay(Fmi3Slave):
         return True
 '''
 
+STUBBORN = '''
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real
+
+class Stubborn(Fmi2Slave):
+    description = 'every doStep is discarded'
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.valve_current = 0.0
+        self.position = 0.0
+        self.register_variable(Real('valve_current', causality=Fmi2Causality.input))
+        self.register_variable(Real('position', causality=Fmi2Causality.output, initial=Fmi2Initial.exact))
+
+    def do_step(self, t, h):
+        return False
+'''
+
 SOURCES = {'Oscillator': (OSCILLATOR, 2), 'Feedthrough': (FEEDTHROUGH, 2), 'Stair': (STAIR, 3),
-           'Decay': (DECAY, 3)}
+           'Decay': (DECAY, 3), 'Stubborn': (STUBBORN, 2)}
 
 
 def build(name: str, out_dir: Path) -> Path:
@@ -193,3 +217,9 @@ def corrupted(src: Path, dst: Path) -> Path:
         data[i] ^= 0xFF
     Path(dst).write_bytes(bytes(data))
     return dst
+
+
+def fmi_version(src: Path, dst: Path, version: str = '1.0') -> Path:
+    """The FMU with its modelDescription's fmiVersion attribute set to ``version``."""
+    return rewrite(src, dst,
+                   xml=lambda t: re.sub(r'fmiVersion="[^"]*"', f'fmiVersion="{version}"', t, count=1))
