@@ -120,6 +120,12 @@ class FmuIO:
     def take(self, deadline_ns: int | None = None) -> None:
         """No commands of its own."""
 
+    def command_publishers(self) -> int:
+        return 0
+
+    def matched(self) -> bool:
+        return False
+
     def after_tick(self) -> None:
         """Nothing after the realtime tick."""
 

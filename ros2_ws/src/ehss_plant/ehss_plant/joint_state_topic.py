@@ -15,10 +15,13 @@ There are no step numbers on this path, so a command answers the state that was 
   rules apply (``PlantSession.rt_command``): the NaN / ``command_limit`` guard, the watchdog, the
   ``command_timing``.
 - lockstep: a command while the plant waits answers step k (``PlantSession.ls_command``); any other is
-  stale. The exchange starts when ``paused`` goes false with ``autostart:=false`` (the plant cannot see a
-  controller's subscription on these topics as it sees a valve_command publisher).
+  stale. With ``autostart`` the exchange starts once a publisher of the commands topic and a subscriber
+  of the states topic are matched (as for ``valve_command`` / ``plant_state``), else when ``paused``
+  goes false.
 """
 from __future__ import annotations
+
+import time
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -60,8 +63,10 @@ class JointStateTopic:
         self.pub = node.create_publisher(JointState, values['joint_states_topic'], qos)
         cmd_qos = QoSProfile(depth=COMMAND_QOS_DEPTH, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE)
-        self.sub = node.create_subscription(JointState, values['joint_commands_topic'], lambda _m: None,
-                                            cmd_qos, raw=True)
+        # the loop takes commands itself (take); the callback serves the executor paths (services
+        # dispatched between ticks, spin_lockstep_in), which may take one first: handled the same way
+        self.sub = node.create_subscription(JointState, values['joint_commands_topic'],
+                                            lambda data: self._handle(data, None, None), cmd_qos, raw=True)
         node._subs.append(self.sub)
         self.refused = {WRONG_JOINT: 0, NOT_EFFORT: 0, NO_EFFORT: 0}
         self.commands = 0
@@ -87,20 +92,24 @@ class JointStateTopic:
             r = h.take_message(t, True)
             if r is None:
                 return
-            data, info = r
-            self.commands += 1
-            u, kind, reason = command_current(deserialize_message(data, JointState), self.joint)
-            if u is None:
-                self._refuse(kind, reason)
-                continue
-            if not realtime:
-                self._apply_lockstep(u)
-                continue
-            arrival = info['received_timestamp'] - node._wall_offset
-            if s.published and deadline_ns is not None and arrival >= deadline_ns:
-                self._late.append((u, arrival))   # after tick k's deadline: see after_tick
-            else:
-                self._apply_realtime(s.k, u, arrival)
+            self._handle(*r, deadline_ns)
+
+    def _handle(self, data: bytes, info: dict | None, deadline_ns: int | None) -> None:
+        """One command as raw CDR (``info``: its DDS timestamps; None on the executor path: arrival now)."""
+        node, s = self.node, self.node.session
+        self.commands += 1
+        u, kind, reason = command_current(deserialize_message(data, JointState), self.joint)
+        if u is None:
+            self._refuse(kind, reason)
+            return
+        if node.mode != 'realtime':
+            self._apply_lockstep(u)
+            return
+        arrival = (time.monotonic_ns() if info is None else info['received_timestamp'] - node._wall_offset)
+        if s.published and deadline_ns is not None and arrival >= deadline_ns:
+            self._late.append((u, arrival))   # after tick k's deadline: see after_tick
+        else:
+            self._apply_realtime(s.k, u, arrival)
 
     def after_tick(self) -> None:
         """Realtime, tick k ended: a command that arrived after its deadline is late for k if k had no
@@ -137,6 +146,14 @@ class JointStateTopic:
         if n <= 5 or n % 1000 == 0:
             self.node.get_logger().warning(f'refused JointState command on {self.sub.topic_name}: {reason} '
                                            f'(#{n}; holding {self.node.session.u_good})')
+
+    # ------------------------------------------------------------------ lockstep start
+    def command_publishers(self) -> int:
+        return self.sub.get_publisher_count()
+
+    def matched(self) -> bool:
+        """A client publishes commands and reads states: the lockstep exchange may start."""
+        return self.sub.get_publisher_count() > 0 and self.pub.get_subscription_count() > 0
 
     # ------------------------------------------------------------------ reports
     def problems(self) -> tuple[list[str], list[str]]:

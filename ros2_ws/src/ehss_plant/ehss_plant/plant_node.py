@@ -638,13 +638,15 @@ class PlantNode(Node):
             self._chunk_future = None
 
     def _publishers_of_commands(self) -> int:
-        return 0 if self.sub_cmd is None else self.sub_cmd.get_publisher_count()
+        n = 0 if self.sub_cmd is None else self.sub_cmd.get_publisher_count()
+        return n + sum(ext.command_publishers() for ext in self.extensions)
 
     def _matched(self) -> bool:
         if self._answer is not None:
             return self._cfg['autostart']
-        return (self._cfg['autostart'] and self._publishers_of_commands() > 0
-                and self.pub_state.get_subscription_count() > 0)
+        valve = (self.sub_cmd is not None and self.sub_cmd.get_publisher_count() > 0
+                 and self.pub_state.get_subscription_count() > 0)
+        return self._cfg['autostart'] and (valve or any(ext.matched() for ext in self.extensions))
 
 
 class LoopStats:
