@@ -117,3 +117,19 @@ def test_export_refuses_bad_parameters(tmp_path):
                         str(tmp_path / 'x.fmu'), '--param', 'nonsense=1'], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "unknown plant parameter 'nonsense'" in r.stderr
+
+
+def test_fmu_check_reports_what_the_node_would_run_or_refuse(plant_fmu, tmp_path):
+    from ehss_plant import fmu_examples
+    ehss = [str(ROOT / 'tools' / 'ehss'), 'fmu', 'check']
+    r = subprocess.run([*ehss, str(plant_fmu)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "FMI 2.0 co-simulation 'EhssPlant'" in r.stdout and 'first doStep of 0.001 s passed' in r.stdout
+    assert 'true_position' in r.stdout and 'kl' in r.stdout
+    stubborn = fmu_examples.build('Stubborn', tmp_path)
+    r = subprocess.run([*ehss, str(stubborn), '--velocity', 'position', '--load-pressure', 'position'],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and 'refused:' in r.stderr and 'the first doStep of 0.001 s fails' in r.stderr
+    r = subprocess.run([*ehss, str(plant_fmu), '--position', 'x3'], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 2 and "fmu_position = 'x3': the FMU has no variable of that name" in r.stderr

@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help='start value of a plant parameter (PlantParams field; repeatable)')
     ch = sub.add_parser('check', help='check an FMU and a mapping as the plant node would (exit 2: refused)')
     ch.add_argument('fmu', help='FMU file')
+    ch.add_argument('--dt', type=float, default=0.001, help='the plant tick of the probe doStep [s]')
     for name, default in (('input', 'valve_current'), ('position', 'position'), ('velocity', 'velocity'),
                           ('load_pressure', 'load_pressure'), ('acceleration', '')):
         ch.add_argument(f'--{name.replace("_", "-")}', dest=name, default=default,
@@ -65,18 +66,24 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from ehss_plant.fmu_plant import FmuMapping, FmuRefused, check_fmu, read_variables, tunable_parameters
+    from ehss_plant.fmu_plant import FmuMapping, FmuRefused, open_fmu, read_variables, tunable_parameters
 
     mapping = FmuMapping(args.input, args.position, args.velocity, args.load_pressure, args.acceleration)
     try:
-        md = check_fmu(args.fmu, mapping)
+        model = open_fmu(args.fmu, mapping)   # read, checked, instantiated and initialised
+        try:
+            model.probe(args.dt)              # one doStep of a tick, as the node does at start-up
+        finally:
+            model.close()
     except FmuRefused as exc:
         print(f'refused: {exc}', file=sys.stderr)
         return 2
+    md = model.md
     variables = read_variables(md)
     outs = [v.name for v in variables if v.causality == 'output']
     params = tunable_parameters(variables)
-    print(f'{args.fmu}: FMI {md.fmiVersion} co-simulation {md.modelName!r}: runs as a plant with {mapping}')
+    print(f'{args.fmu}: FMI {md.fmiVersion} co-simulation {md.modelName!r}: runs as a plant with {mapping} '
+          f'(first doStep of {args.dt:g} s passed)')
     print(f'  outputs ({len(outs)}): {", ".join(outs)}')
     print(f'  parameters ({len(params)}): {", ".join(p.name for p in params)}')
     return 0
