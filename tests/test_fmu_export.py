@@ -1,7 +1,8 @@
 """The lab's plant as an FMU (``tools/ehss fmu export``): fmpy's validation passes, ``fmpy.simulate_fmu``
-of it is the built-in kernel's trajectory bit for bit (with random disturbance and sensor noise too), and
-the plant node running it (``model:=fmu``) gives the built-in plant's lockstep episode and objective for
-the default law."""
+of it is the built-in kernel's trajectory bit for bit (with random disturbance and sensor noise too), the
+plant node running it (``model:=fmu``) gives the built-in plant's lockstep episode and objective for the
+default law, and the tuner's HIL evaluator on such a rig gives the model evaluator's objectives;
+``tools/ehss fmu check`` runs or refuses an FMU as the node would."""
 from __future__ import annotations
 
 import subprocess
@@ -16,7 +17,7 @@ from rclpy.parameter import Parameter
 from ehss_plant.fmu_export import OUTPUTS
 from ehss_plant.model import PlantParams
 from ehss_plant.session import PlantSession
-from rosutil import ROOT
+from rosutil import ROOT, start_executable
 
 DT = 1e-3
 SCENARIO = dict(disturbance='random', dist_amplitude=0.01, dist_freq=100.0, noise_position=1e-4,
@@ -133,3 +134,35 @@ def test_fmu_check_reports_what_the_node_would_run_or_refuse(plant_fmu, tmp_path
     r = subprocess.run([*ehss, str(plant_fmu), '--position', 'x3'], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2 and "fmu_position = 'x3': the FMU has no variable of that name" in r.stderr
+
+
+def test_the_hil_evaluator_tunes_against_an_fmu_plant_unchanged(ros_context, tmp_path):
+    """A rig whose plant node runs the exported plant (model:=fmu), driven by the tuner's HIL evaluator as
+    any rig: its objectives equal the model evaluator's for the same candidates (lockstep, bit for bit)."""
+    from ehss_controller.closed_loop import paper_step_plant
+    from ehss_plant.fmu_export import export
+    from ehss_tuner.episodes import EpisodeSpec
+    from ehss_tuner.evaluators import ModelEvaluator
+    from ehss_tuner.hil import HilEvaluator
+    context, _executor = ros_context
+    fmu = export(tmp_path / 'paper_step.fmu', paper_step_plant())
+    ns = '/fmuhil'
+    plant = start_executable('ehss_plant', 'plant', [
+        '--ros-args', '-r', f'__ns:={ns}', '-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'model:=fmu',
+        '-p', f'fmu_path:={fmu}'], lifetime=240)
+    ctrl = start_executable('ehss_controller', 'controller', ['--ros-args', '-r', f'__ns:={ns}'],
+                            lifetime=240)
+    names, spec = ['lambda', 'gamma1'], EpisodeSpec(duration=0.3)
+    x = np.array([[3.5, 3.0], [6.0, 1.0]])
+    ev = HilEvaluator(names, spec, rigs=[ns], context=context, timeout=30.0)
+    try:
+        ev.open()
+        hil = ev(x)
+        errors = list(ev.errors)
+    finally:
+        ev.close()
+        plant.stop()
+        ctrl.stop()
+    model = ModelEvaluator(names, spec)(x)
+    assert errors == [] and np.all(np.isfinite(hil))
+    assert np.array_equal(hil, model), (hil, model)

@@ -4,8 +4,9 @@ interface and pid_controller do (tests/ros2_control_client.py: latest state wins
 publisher, no stamps looked at). In realtime at 1 kHz the PID of the ros2_control example
 (config/ros2_control/ehss_piston_controllers.yaml: its gains) holds the 0.2 m step; commands are accounted
 by their arrival (on time + late + missing = ticks); position commands, another joint's commands and NaN
-efforts are refused or rejected and counted; when the client stops, the watchdog closes the valve. No
-timing assertions: the figures are the nodes' own counters."""
+efforts are refused or rejected and counted; when the client stops, the watchdog closes the valve; the
+same holds on an FMU plant (the exported lab plant, model:=fmu); in lockstep the path is the built-in plant
+bit for bit. No timing assertions: the figures are the nodes' own counters."""
 from __future__ import annotations
 
 import json
@@ -81,6 +82,21 @@ def test_pid_through_the_joint_state_topics_holds_the_step_at_1khz(tmp_path: Pat
     # the client stopped before the plant: the watchdog closed the valve
     assert s['valve_closed_by_watchdog'] is True and s['watchdog_trips'] >= 1
 
+
+
+def test_the_same_pid_holds_the_step_on_an_fmu_plant_in_realtime(tmp_path: Path):
+    """model:=fmu (the exported lab plant) in realtime at 1 kHz behind the same protocol: one doStep a
+    tick, the same accounting, the step held."""
+    from ehss_plant.fmu_export import export
+    fmu = export(tmp_path / 'ehss_plant.fmu')
+    s, c, _log = _run(tmp_path, states='/fmu_rt/states', commands='/fmu_rt/commands', joint='piston',
+                      duration=6.0, extra=['-p', 'model:=fmu', '-p', f'fmu_path:={fmu}'])
+    x = np.array(c['position'])
+    assert np.max(np.abs(x[-1000:] - 0.2)) < 2e-3, (x[-1000:].min(), x[-1000:].max())
+    assert s['model'] == 'fmu' and s['fmu_failed_steps'] == 0 and s['mode'] == 'realtime'
+    assert s['accounting_consistent'] is True and s['on_time_commands'] > 0
+    print(f"FMU plant, ticks {s['ticks']}: on time {s['on_time_commands']}, late {s['late_commands']}, "
+          f"missing {s['missing_commands']}, {s['cpu_us_per_tick']:.1f} us CPU a tick")
 
 def test_other_topics_and_joint_name_and_the_interfaces_threshold(tmp_path: Path):
     """Other names work as configured; with the interface's default trigger threshold (1e-5) an
