@@ -497,9 +497,11 @@ def test_in_process_composition_matches_model(ros_context):
 
 
 def test_docs_parameter_tables_are_the_spec_tables():
-    """docs/plant.md holds both parameter tables as ``TABLE.markdown()`` prints them."""
+    """docs/plant.md holds the parameter tables as ``TABLE.markdown()`` prints them."""
     from ehss_common.params import ParamTable
-    from ehss_plant.param_specs import NODE_SPECS, PLANT_SPECS
+    from ehss_plant.param_specs import JOINT_TOPIC_SPECS, MODEL_SPECS, NODE_SPECS, PLANT_SPECS
     text = (Path(__file__).resolve().parents[1] / 'docs' / 'plant.md').read_text()
     assert ParamTable(PLANT_SPECS).markdown() in text, 'docs/plant.md: plant-model table is stale'
     assert ParamTable(NODE_SPECS).markdown() in text, 'docs/plant.md: node table is stale'
+    assert ParamTable(MODEL_SPECS).markdown() in text, 'docs/plant.md: model table is stale'
+    assert ParamTable(JOINT_TOPIC_SPECS).markdown() in text, 'docs/plant.md: joint-topic table is stale'
