@@ -20,6 +20,7 @@ from ehss_msgs.msg import FmuOutputs
 from .fmu_plant import FmuMapping, FmuRefused, FmuSession, FmuVariable, open_fmu
 
 PREFIX = 'fmu.'
+_INT64 = (-2**63, 2**63 - 1)
 
 
 def ros_name(fmu_name: str) -> str:
@@ -46,9 +47,9 @@ def parameter_specs(params: list[FmuVariable]) -> tuple[list[Spec], dict[str, st
                f'({v.type}; {when})'
         lo = v.min if v.kind in ('double', 'integer') else None
         hi = v.max if v.kind in ('double', 'integer') else None
-        if v.kind == 'integer':
-            lo = None if lo is None else int(lo)
-            hi = None if hi is None else int(hi)
+        if v.kind == 'integer':   # a ROS integer is int64: UInt64 bounds beyond it are dropped
+            lo = None if lo is None or not _INT64[0] <= lo <= _INT64[1] else int(lo)
+            hi = None if hi is None or not _INT64[0] <= hi <= _INT64[1] else int(hi)
         specs.append(Spec(name, v.start, desc, v.unit, lo, hi))
     return specs, names
 
