@@ -145,7 +145,7 @@ def test_fmi2_feedthrough_input_matches_fmpy_and_reset_repeats(ros_context, fmus
     assert 'no settable state' in resp.result.error_message
 
 
-@pytest.mark.parametrize('name,out', [('Stair', 'level'), ('Decay', 'x')])
+@pytest.mark.parametrize('name,out', [('Stair', 'level'), ('Decay', 'x'), ('BouncingBall', 'h')])
 def test_fmi3_fmus_match_fmpy(ros_context, fmus, name, out):
     context, executor = ros_context
     n = 400
@@ -158,8 +158,10 @@ def test_fmi3_fmus_match_fmpy(ros_context, fmus, name, out):
     t = np.arange(n + 1) * DT
     if name == 'Decay':
         assert np.max(np.abs(got[:, 0] - 0.2 * np.exp(-3.0 * t))) < 1e-14
-    else:
+    elif name == 'Stair':     # time events
         assert np.array_equal(got[:, names.index('counter')], np.floor(t / 0.1 + 1e-9))
+    else:                     # a state event: the first impact at sqrt(2 h0 / g)
+        assert np.array_equal(got[:, names.index('bounces')], (t > math.sqrt(2 / 9.81)).astype(float))
 
 
 def test_failing_dostep_is_counted_and_reported(ros_context, fmus):

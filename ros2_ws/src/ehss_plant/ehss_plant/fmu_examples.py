@@ -9,6 +9,9 @@ try ``model:=fmu`` with before bringing an FMU of their own (docs/fmu.md). Nothi
   position' = u, load_pressure = 2 u; a failing variant discards every step from ``fail_after`` s on.
 - ``Stair`` (FMI 3.0, time events): counter += 1 at every multiple of 0.1 s (an internal time event).
 - ``Decay`` (FMI 3.0, no inputs): x' = -k x, exact per step: x0 exp(-k t).
+- ``BouncingBall`` (FMI 3.0, no inputs, state events): free fall from h0, bounce at h = 0 with
+  restitution e (the impact found inside ``doStep``, exact ballistic pieces): h0 - g t^2/2 until
+  t1 = sqrt(2 h0/g), then e g t1 (t - t1) - g (t - t1)^2/2, ...
 - ``Stubborn`` (FMI 2.0, one input): every ``doStep`` fails (returns fmi2Discard): refused at start-up.
 
 Damaged copies: ``truncated``, ``corrupted`` (CRC errors), ``model_exchange_only``, ``rewrite`` (members
@@ -147,6 +150,55 @@ class Decay(Fmi3Slave):
         return True
 '''
 
+BOUNCING_BALL = '''
+import math
+from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64, Int32
+
+class BouncingBall(Fmi3Slave):
+    description = 'ball dropped from h0, bounces with restitution e (state events inside doStep)'
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time = 0.0
+        self.g = 9.81
+        self.e = 0.7
+        self.h0 = 1.0
+        self.h = 1.0
+        self.v = 0.0
+        self.bounces = 0
+        self.register_variable(Float64('time', causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        self.register_variable(Float64('g', causality=Fmi3Causality.parameter,
+                                       variability=Fmi3Variability.fixed, start=9.81))
+        self.register_variable(Float64('e', causality=Fmi3Causality.parameter,
+                                       variability=Fmi3Variability.tunable, start=0.7))
+        self.register_variable(Float64('h0', causality=Fmi3Causality.parameter,
+                                       variability=Fmi3Variability.fixed, start=1.0))
+        self.register_variable(Float64('h', causality=Fmi3Causality.output))
+        self.register_variable(Float64('v', causality=Fmi3Causality.output))
+        self.register_variable(Int32('bounces', causality=Fmi3Causality.output,
+                                     variability=Fmi3Variability.discrete))
+
+    def exit_initialization_mode(self):
+        self.h, self.v, self.bounces = self.h0, 0.0, 0
+
+    def do_step(self, t, dt):
+        left = dt
+        while left > 0.0:
+            # time to the ground from (h, v): h + v s - g s^2/2 = 0
+            s = (self.v + math.sqrt(self.v * self.v + 2.0 * self.g * self.h)) / self.g
+            if s >= left or self.h <= 0.0 and self.v <= 0.0 and self.bounces > 200:
+                self.h = self.h + self.v * left - 0.5 * self.g * left * left
+                self.v = self.v - self.g * left
+                break
+            self.v = -self.e * (self.v - self.g * s)   # the state event: impact, velocity reversed
+            self.h = 0.0
+            self.bounces += 1
+            left -= s
+        self.time = t + dt
+        return True
+'''
+
 STUBBORN = '''
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real
 
@@ -165,7 +217,8 @@ class Stubborn(Fmi2Slave):
 '''
 
 SOURCES = {'Oscillator': (OSCILLATOR, 2), 'Feedthrough': (FEEDTHROUGH, 2), 'Stair': (STAIR, 3),
-           'Decay': (DECAY, 3), 'Stubborn': (STUBBORN, 2)}
+           'Decay': (DECAY, 3), 'BouncingBall': (BOUNCING_BALL, 3),
+           'Stubborn': (STUBBORN, 2)}
 
 
 def build(name: str, out_dir: Path) -> Path:

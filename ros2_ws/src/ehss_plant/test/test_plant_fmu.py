@@ -95,6 +95,26 @@ def test_fmi3_fmus_match_fmpy_and_their_solution(fmus, name):
     s.fmu.close()
 
 
+
+def test_fmi3_state_events_bouncing_ball_matches_fmpy_and_the_ballistic_solution(fmus):
+    s = _session(fmus['BouncingBall'], FmuMapping(input='', position='h', velocity='v', load_pressure=''))
+    n = 1500
+    got = _run(s, np.zeros(n))
+    names = s.fmu.output_names
+    assert names == ['h', 'v', 'bounces']
+    assert np.array_equal(got, _fmpy(fmus['BouncingBall'], n, names))
+    t = np.arange(n + 1) * DT
+    g, e, h0 = 9.81, 0.7, 1.0
+    t1 = math.sqrt(2 * h0 / g)                 # first impact
+    v1 = e * g * t1
+    t2 = t1 + 2 * v1 / g                       # second impact
+    fall, hop = t < t1, (t > t1) & (t < t2)
+    assert np.max(np.abs(got[fall, 0] - (h0 - g * t[fall] ** 2 / 2))) < 1e-12
+    dt1 = t[hop] - t1
+    assert np.max(np.abs(got[hop, 0] - (v1 * dt1 - g * dt1 ** 2 / 2))) < 1e-12
+    assert np.array_equal(got[:, 2], (t > t1).astype(float) + (t > t2))
+    s.fmu.close()
+
 def test_reset_repeats_an_episode_bit_for_bit_and_applies_fixed_parameters(fmus):
     s = _session(fmus['Feedthrough'], FEED)
     us = np.linspace(-0.01, 0.01, 50)
