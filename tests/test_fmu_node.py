@@ -217,3 +217,35 @@ def test_bad_fmus_exit_2_with_the_reason(fmus):
     out = _refused(['-p', f'fmu_path:={feed}', '-p', 'fmu_input:=u', '-p', 'fmu_velocity:=position',
                     '-p', 'fmu.fail_after:=0.0'])
     assert 'the first doStep of 0.001 s fails' in out
+
+
+def test_fmu_outputs_are_recorded_and_read_back_by_rosbags(ros_context, fmus, tmp_path):
+    """The recorder's default topics hold fmu_outputs: a lockstep FMU episode recorded by the lab's
+    BagRecorder, read back by rosbags with the types from the bag only, equals what was published."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from ehss_record.recorder_node import BagRecorder
+    context, executor = ros_context
+    rec_node = Node('fmu_rec', namespace='/ehss', context=context)
+    executor.add_node(rec_node)
+    rec = BagRecorder(rec_node, tmp_path / 'bag', chunk_interval=0.2)
+    n = 200
+    us = 0.004 * np.cos(np.arange(n + 1) * 0.05)
+    rig = Rig(context, executor, fmus['Feedthrough'], n, lambda k: us[k], fmu_input='u',
+              fmu_position='position', fmu_velocity='y', fmu_load_pressure='load_pressure')
+    assert spin_until(executor, lambda: (rec.poll(), '/ehss/fmu_outputs' in rec.stats)[1], 20)
+    rig.run()
+    published = rig.table()
+    assert spin_until(executor, lambda: rec.stats['/ehss/fmu_outputs'].received >= n + 1, 20)
+    rec.close()
+    got = {}
+    with AnyReader([tmp_path / 'bag'], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        conns = [c for c in reader.connections if c.topic == '/ehss/fmu_outputs']
+        assert conns and conns[0].msgtype == 'ehss_msgs/msg/FmuOutputs'
+        for conn, _t, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            got[int(m.step)] = (list(m.names), np.asarray(m.values))
+    assert sorted(got) == list(range(n + 1))
+    assert all(got[k][0] == list(rig.outputs[0].names) for k in got)
+    assert np.array_equal(np.array([got[k][1] for k in range(n + 1)]), published)

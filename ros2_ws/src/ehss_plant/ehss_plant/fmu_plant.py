@@ -224,9 +224,9 @@ def check_mapping(variables: list[FmuVariable], mapping: FmuMapping) -> None:
     if mapping.input:
         v = by_name.get(mapping.input)
         if v is None or v.causality != 'input':
-            what = ('has no variable' if v is None else
+            what = ('has no variable of that name' if v is None else
                     f'has {mapping.input!r} with causality {v.causality}, not input')
-            raise FmuRefused(f'fmu_input = {mapping.input!r}: the FMU {what} of that name (its inputs: '
+            raise FmuRefused(f'fmu_input = {mapping.input!r}: the FMU {what} (its inputs: '
                              f'{", ".join(inputs) or "none"}; "" = drive no input)')
         if v.type not in _FLOAT_TYPES:
             raise FmuRefused(f'fmu_input = {mapping.input!r} is of type {v.type}: the valve current needs a '
@@ -238,9 +238,9 @@ def check_mapping(variables: list[FmuVariable], mapping: FmuMapping) -> None:
             continue
         v = by_name.get(name)
         if v is None or v.causality != 'output':
-            what = ('has no variable' if v is None else
+            what = ('has no variable of that name' if v is None else
                     f'has {name!r} with causality {v.causality}, not output')
-            raise FmuRefused(f'{param} = {name!r}: the FMU {what} of that name (its outputs: '
+            raise FmuRefused(f'{param} = {name!r}: the FMU {what} (its outputs: '
                              f'{", ".join(outputs) or "none"}; "" = not mapped)')
         if v.type not in _NUMERIC:
             raise FmuRefused(f'{param} = {name!r} is of type {v.type}: a numeric output is needed')
