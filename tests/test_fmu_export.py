@@ -113,6 +113,17 @@ def test_plant_node_running_the_fmu_gives_the_built_in_objective(ros_context, pl
     assert abs(builtin['position'][-1] - builtin['r'][-1]) < 0.01   # the default law tracks
 
 
+def test_export_takes_plant_parameters_as_start_values(tmp_path):
+    out = tmp_path / 'stiff.fmu'
+    r = subprocess.run([str(ROOT / 'tools' / 'ehss'), 'fmu', 'export', '-o', str(out), '--param',
+                        'kl=20000', '--param', 'disturbance=sine', '--param', 'theta=1,2,3'],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    names = {v.name: v for v in fmpy.read_model_description(str(out)).modelVariables}
+    assert float(names['kl'].start) == 20000.0 and names['disturbance'].start == 'sine'
+    assert [float(names[f'theta{i}'].start) for i in (1, 2, 3)] == [1.0, 2.0, 3.0]
+
+
 def test_export_refuses_bad_parameters(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'fmu', 'export', '-o',
                         str(tmp_path / 'x.fmu'), '--param', 'nonsense=1'], capture_output=True, text=True,
