@@ -10,6 +10,9 @@ It behaves as the hardware interface does (joint_state_topic_hardware_interface.
   ``--commands-topic``; write() publishes ``JointState(name=[joint], effort=[u])`` stamped now, and
   skips it while |position state - position command| <= ``--trigger-threshold`` (the interface's
   ``trigger_joint_command_threshold``: the position command of an effort-only joint stays 0).
+- it starts once both topics are matched and a first state has arrived (a controller manager would start
+  on zeros; on a loaded machine the first state can come seconds after the match, and a PID integrating
+  an error of a state it does not have winds up);
 - the controller manager's loop at ``--rate`` Hz on absolute deadlines: read, update (pid_controller on
   position with the velocity state as the derivative: u = p e + i int(e) + d (r_dot - v), e = r - x,
   clamped to [u_min, u_max]), write.
@@ -64,12 +67,14 @@ class StandIn:
         self.got = self.sent = self.skipped = 0
 
     def matched(self, timeout: float) -> bool:
-        """Wait for both matches (anything published before the match is lost)."""
+        """Wait for both matches and the first state (anything published before a match is lost; on a
+        loaded machine the first state can come seconds after the match)."""
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
             if self.pub.get_subscription_count() >= 1 and self.sub.get_publisher_count() >= 1:
-                time.sleep(0.3)   # the reverse direction of discovery settles
-                return True
+                self.read()
+                if self.got:
+                    return True
             time.sleep(0.01)
         return False
 

@@ -147,6 +147,23 @@ def test_fmu_check_reports_what_the_node_would_run_or_refuse(plant_fmu, tmp_path
     assert r.returncode == 2 and "fmu_position = 'x3': the FMU has no variable of that name" in r.stderr
 
 
+def _wait_ready(context, executor, ns: str, procs) -> None:
+    """Both nodes say ready (latched) before the evaluator looks for them: on a loaded machine the FMU
+    plant's start (the FMU's kernels) and the controller's JIT cache take a while."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.node import Node
+
+    from ehss_common.qos import LATCHED_READER_DEPTH, latched_qos
+    from rosutil import spin_until
+    watcher = Node('fmuhil_watch', namespace=ns, context=context)
+    executor.add_node(watcher)
+    ready: set[str] = set()
+    watcher.create_subscription(DiagnosticStatus, 'ready', lambda st: ready.add(st.name),
+                                latched_qos(LATCHED_READER_DEPTH))
+    assert spin_until(executor, lambda: {f'{ns}/ehss_plant', f'{ns}/ehss_controller'} <= ready, 240), \
+        '\n'.join(p.output()[-2000:] for p in procs)
+
+
 def test_the_hil_evaluator_tunes_against_an_fmu_plant_unchanged(ros_context, tmp_path):
     """A rig whose plant node runs the exported plant (model:=fmu), driven by the tuner's HIL evaluator as
     any rig: its objectives equal the model evaluator's for the same candidates (lockstep, bit for bit)."""
@@ -155,23 +172,26 @@ def test_the_hil_evaluator_tunes_against_an_fmu_plant_unchanged(ros_context, tmp
     from ehss_tuner.episodes import EpisodeSpec
     from ehss_tuner.evaluators import ModelEvaluator
     from ehss_tuner.hil import HilEvaluator
-    context, _executor = ros_context
+    context, executor = ros_context
     fmu = export(tmp_path / 'paper_step.fmu', paper_step_plant())
     ns = '/fmuhil'
     plant = start_executable('ehss_plant', 'plant', [
         '--ros-args', '-r', f'__ns:={ns}', '-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'model:=fmu',
-        '-p', f'fmu_path:={fmu}'], lifetime=240)
+        '-p', f'fmu_path:={fmu}'], lifetime=300)
     ctrl = start_executable('ehss_controller', 'controller', ['--ros-args', '-r', f'__ns:={ns}'],
-                            lifetime=240)
+                            lifetime=300)
     names, spec = ['lambda', 'gamma1'], EpisodeSpec(duration=0.3)
     x = np.array([[3.5, 3.0], [6.0, 1.0]])
-    ev = HilEvaluator(names, spec, rigs=[ns], context=context, timeout=30.0)
+    ev = None
     try:
+        _wait_ready(context, executor, ns, (plant, ctrl))
+        ev = HilEvaluator(names, spec, rigs=[ns], context=context, timeout=30.0)
         ev.open()
         hil = ev(x)
         errors = list(ev.errors)
     finally:
-        ev.close()
+        if ev is not None:
+            ev.close()
         plant.stop()
         ctrl.stop()
     model = ModelEvaluator(names, spec)(x)

@@ -60,12 +60,12 @@ def _run(tmp_path: Path, *, states: str, commands: str, joint: str, duration: fl
 
 def test_pid_through_the_joint_state_topics_holds_the_step_at_1khz(tmp_path: Path):
     s, c, log = _run(tmp_path, states='/robot_joint_states', commands='/robot_joint_commands', joint='piston',
-                     duration=6.0, client=['--send-bad'])
+                     duration=8.0, client=['--send-bad'])
     x = np.array(c['position'])
     # the step is held: the last second within 2 mm of 0.2 m, and it got there from 0
     last = x[-1000:]
     assert np.max(np.abs(last - 0.2)) < 2e-3, (last.min(), last.max())
-    assert x[0] < 0.05
+    assert x[0] < 0.05 and np.max(x) > 0.2
     assert c['sent'] == len(x) and c['skipped'] == 0 and c['states_received'] > 0.5 * len(x)
     # accounted by arrival: every ended tick is exactly one of on time / late / missing
     assert s['accounting_consistent'] is True
@@ -90,7 +90,7 @@ def test_the_same_pid_holds_the_step_on_an_fmu_plant_in_realtime(tmp_path: Path)
     from ehss_plant.fmu_export import export
     fmu = export(tmp_path / 'ehss_plant.fmu')
     s, c, _log = _run(tmp_path, states='/fmu_rt/states', commands='/fmu_rt/commands', joint='piston',
-                      duration=6.0, extra=['-p', 'model:=fmu', '-p', f'fmu_path:={fmu}'])
+                      duration=8.0, extra=['-p', 'model:=fmu', '-p', f'fmu_path:={fmu}'])
     x = np.array(c['position'])
     assert np.max(np.abs(x[-1000:] - 0.2)) < 2e-3, (x[-1000:].min(), x[-1000:].max())
     assert s['model'] == 'fmu' and s['fmu_failed_steps'] == 0 and s['mode'] == 'realtime'
