@@ -1,19 +1,20 @@
 """The built-in plant as an FMI 2.0 co-simulation FMU (``tools/ehss fmu export -o ehss_plant.fmu``).
 
 Built with pythonfmu: the FMU's slave is a small Python class (``SLAVE``, below) that calls this package's
-own kernel (``model.plant_tick`` / ``plant_advance`` / ``observe``, ``scenario.StreamCursor``): one copy of
-the math, so the FMU's trajectory is the built-in plant's bit for bit. The FMU carries the two kernel
-modules (``resources/carried/ehss_plant/{model,scenario}.py``, copies of this package's files at export
-time) and uses them when the loading process cannot import ``ehss_plant``; the loading machine needs
-CPython 3.11 (pythonfmu's binary embeds the interpreter it finds) with numpy and numba (docs/fmu.md).
+own kernel (``model.plant_tick_carry`` / ``plant_advance_carry`` / ``observe``, ``scenario.StreamCursor``):
+one copy of the math, so the FMU's trajectory is the built-in plant's bit for bit. The FMU carries the two
+kernel modules (``resources/carried/ehss_plant/{model,scenario}.py``, copies of this package's files at
+export time) and uses them when the loading process cannot import ``ehss_plant``; the loading machine needs
+CPython 3.11 (pythonfmu's binary uses the interpreter of the process) with numpy and numba (docs/fmu.md).
 
 Variables: input ``valve_current`` [A]; outputs as ``plant_state`` (measured ``position``, ``velocity``,
 ``load_pressure``, ``acceleration``, the applied ``current``, the ``true_*`` values (with the model's
 ``true_disturbance``) and ``load_stiffness``, ``damping``, ``bulk_modulus``); every ``PlantParams`` field a
 parameter (``theta`` as ``theta1..3``; ``dt``, ``seed`` and the ``init_*`` start state fixed, the others
 tunable), start values from the given ``PlantParams``, unit, range and description from the node's
-parameter table. A communication step of ``dt`` is one ``plant_tick`` (other steps are cut at tick
-boundaries and use ``plant_advance``).
+parameter table. A communication step of ``dt`` is one ``plant_tick_carry`` (other steps are cut at tick
+boundaries and use ``plant_advance_carry``), the integrator step carried from tick to tick as the plant
+session carries it.
 """
 from __future__ import annotations
 
@@ -89,6 +90,7 @@ class EhssPlant(Fmi2Slave):
             self.register_variable(Real(name, causality=Fmi2Causality.output))
         self._key = None
         self._x = None
+        self._h = 0.0   # the integrator step carried into the next tick (as PlantSession carries it)
         self._k = 0
 
     def _refresh(self):
@@ -119,6 +121,7 @@ class EhssPlant(Fmi2Slave):
     def exit_initialization_mode(self):
         self._refresh()
         self._x = self._pp.initial_state()
+        self._h = 0.0
         self._k = 0
         self._observe()
 
@@ -136,10 +139,10 @@ class EhssPlant(Fmi2Slave):
             piece = min(end, tick_end) - t
             d = self._streams.d_rand(k)
             if abs(piece - dt) <= 1e-9 * dt:
-                self._x = m.plant_tick(self._x, u, k * dt, self._p, d)
+                self._x, self._h = m.plant_tick_carry(self._x, u, k * dt, self._p, d, self._h)
                 t = tick_end
             else:
-                self._x = m.plant_advance(self._x, u, t, piece, self._p, d)
+                self._x, self._h = m.plant_advance_carry(self._x, u, t, piece, self._p, d, self._h)
                 t = t + piece
             self._k = int(round(t / dt))
         self._observe()
