@@ -18,6 +18,8 @@
   <exec_depend>ehss_record</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
+  <!-- reproduce.py / runs.py: runs on a Dask cluster (tools/ehss reproduce --dask) -->
+  <exec_depend>python3-distributed</exec_depend>
   <!-- launch/hil.launch.py (for a full ROS 2 installation; not on PyPI, not used by the lab here) -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
