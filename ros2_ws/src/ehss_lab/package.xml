@@ -18,7 +18,7 @@
   <exec_depend>ehss_record</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <!-- reproduce.py / runs.py: runs on a Dask cluster (tools/ehss reproduce --dask) -->
+  <!-- reproduce.py / runs.py: runs on a Dask cluster (tools/ehss reproduce, option dask) -->
   <exec_depend>python3-distributed</exec_depend>
   <!-- launch/hil.launch.py (for a full ROS 2 installation; not on PyPI, not used by the lab here) -->
   <exec_depend>launch</exec_depend>
