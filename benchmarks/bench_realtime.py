@@ -53,9 +53,9 @@ from ehss_lab import bench, runtime  # noqa: E402
 
 CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none']}
 #: targets (2-vCPU VM, recorder running, every one of the runs): min on-time fraction, 0 missing,
-#: |objective / lockstep - 1| <= 2 %, each process <= 15 % of a core
-TARGET_ON_TIME = {'default': 0.995, 'rt': 0.9999, 'composed': 1.0}
-TARGET_RATIO = 0.02
+#: |objective / lockstep - 1| <= 0.5 %, each process <= 15 % of a core (issue 25)
+TARGET_ON_TIME = {'default': 0.998, 'rt': 0.9999, 'composed': 1.0}
+TARGET_RATIO = 0.005
 TARGET_CPU = 15.0
 TICK_US = 1000.0
 
@@ -197,7 +197,38 @@ def figures(s: dict) -> dict:
         'rt_refused': {'plant': pl.get('rt_refused'), 'controller': ct.get('rt_refused')},
         'recorded_step_gaps': (s.get('recorder') or {}).get('step_gaps'),
         'recorded_messages': (s.get('recorder') or {}).get('messages'),
+        'messages_per_tick': messages_per_tick(s.get('recorder') or {}),
+        'threads': s.get('threads') or {},
     }
+
+
+def messages_per_tick(rec: dict) -> dict:
+    """Messages the recorder received per topic, per plant_state received (= per tick), and their sum."""
+    topics = rec.get('topics') or {}
+    ticks = next((v.get('received') for k, v in topics.items() if k.endswith('/plant_state')), None)
+    if not ticks:
+        return {}
+    out = {k.rsplit('/', 1)[-1]: round(v.get('received', 0) / ticks, 4) for k, v in topics.items()}
+    out['total'] = round(sum(out.values()), 4)
+    return out
+
+
+def thread_medians(rows: list[dict]) -> dict:
+    """Per process and thread group, the median over the runs of each per-thread figure."""
+    acc: dict = {}
+    for r in rows:
+        for proc, b in (r.get('threads') or {}).items():
+            for name, f in [*b.get('threads', {}).items(), ('**total**', b.get('total') or {})]:
+                d = acc.setdefault(proc, {}).setdefault(name, {})
+                for k, v in f.items():
+                    if isinstance(v, int | float):
+                        d.setdefault(k, []).append(v)
+    out = {}
+    for proc, groups in acc.items():
+        total = groups.pop('**total**', {})
+        out[proc] = {'threads': {n: {k: bench.median(v) for k, v in d.items()} for n, d in groups.items()},
+                     'total': {k: bench.median(v) for k, v in total.items()}}
+    return out
 
 
 def _worst(rows: list[dict], key: str, fn=min):
@@ -223,7 +254,7 @@ def assess(name: str, rows: list[dict]) -> dict:
         'on_time_fraction_every_run': {
             'value': worst_on, 'target': f'>= {tgt_on}', 'pass': worst_on is not None and worst_on >= tgt_on,
             'missed_by': None if worst_on is None else max(0.0, tgt_on - worst_on)},
-        'objective_within_2pct_of_lockstep_every_run': {
+        'objective_within_0.5pct_of_lockstep_every_run': {
             'value': worst_ratio, 'target': f'<= {TARGET_RATIO}',
             'pass': worst_ratio is not None and worst_ratio <= TARGET_RATIO,
             'missed_by': None if worst_ratio is None else max(0.0, worst_ratio - TARGET_RATIO)},
@@ -255,7 +286,11 @@ def assess(name: str, rows: list[dict]) -> dict:
                 [r['objective_ratio'] for r in ok if r.get('objective_ratio') is not None]),
                 'plant_cpu_us_per_tick': bench.median_of(ok, 'plant_cpu_us_per_tick'),
                 'controller_cpu_us_per_state': bench.median_of(ok, 'controller_cpu_us_per_state'),
-                'latency_p50_us': {k: bench.median(v) for k, v in lat.items()}}}
+                'latency_p50_us': {k: bench.median(v) for k, v in lat.items()},
+                'messages_per_tick': {k: bench.median([r['messages_per_tick'][k] for r in ok
+                                                       if k in (r.get('messages_per_tick') or {})])
+                                      for k in (ok[0].get('messages_per_tick') or {}) if ok},
+                'threads': thread_medians(ok)}}
 
 
 def _print_row(r: dict) -> None:
@@ -312,6 +347,12 @@ def main(argv: list[str] | None = None) -> int:
         if choice.lease is not None:
             choice.lease.release()
     per = {name: assess(name, [r for r in rows if r['config'] == name]) for name, _ in configs}
+    from ehss_lab import procstat
+    for name, a in per.items():   # the per-thread breakdown (medians over the runs) and messages per tick
+        print(f"\n{name}: per-thread breakdown (median of the runs); messages per tick "
+              f"{a['medians'].get('messages_per_tick')}", flush=True)
+        if a['medians'].get('threads'):
+            print(procstat.table(a['medians']['threads']), flush=True)
     for name, a in per.items():
         print(f'{name}: {"PASS" if a["pass"] else "FAIL"}  ' + ', '.join(
             f'{k} {"ok" if t["pass"] else "MISSED"}' for k, t in a['targets'].items()), flush=True)

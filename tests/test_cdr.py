@@ -72,12 +72,12 @@ def test_layout_is_bit_exact_against_rclpy_serialization(name):
 
 def test_other_layouts_are_recognised_and_decoded_through_rclpy():
     from ehss_msgs.msg import ControllerState, ValveCommand
-    m = ValveCommand(step=12, current=-0.004)
+    m = ValveCommand(step=12, current=-0.004, reference=0.2, saturated=True)
     m.header.frame_id = 'rig2'
     m.header.stamp.sec, m.header.stamp.nanosec = 3, 5
     data = serialize_message(m)
     assert wire.VALVE_COMMAND.unpack(data) is None
-    assert wire.VALVE_COMMAND.unpack_any(data) == (3, 5, 12, -0.004)
+    assert wire.VALVE_COMMAND.unpack_any(data) == (3, 5, 12, -0.004, 0.2, True)
     c = ControllerState(controller='smc', estimate_names=['s'], estimates=[1.0])
     assert wire.controller_state_layout('smc', ('s', 'x')).unpack(serialize_message(c)) is None
     assert wire.controller_state_layout('smc', ('s',)).unpack(serialize_message(c))[-1] == 1.0

@@ -105,8 +105,10 @@ def test_composed_rig_in_process_equals_the_model_and_feeds_every_topic(ros_cont
         ref = lockstep_objective('smc', {'disturbance': 'constant', 'dist_amplitude': 0.1},
                                  {'smc.lambda': 50.0}, n * 1e-3)
         assert obj == ref     # bit for bit: same sessions, same kernels, no transport in between
-        assert got == {f'/composed_test/{t}': n + 1 for t in ('plant_state', 'joint_states', 'valve_command',
-                                                               'reference', 'controller_state')}
+        # every step: plant_state and valve_command; every 10th (the default dividers): the others
+        assert got == {**{f'/composed_test/{t}': n + 1 for t in ('plant_state', 'valve_command')},
+                       **{f'/composed_test/{t}': n // 10 + 1 for t in ('joint_states', 'reference',
+                                                                       'controller_state')}}
         # a second episode starts from the same clean state (reset leaves nothing pending)
         r2 = rig.run_episode(n, law='smc', gains={'lambda': 50.0})
         assert (r2['u'] == r['u']).all()

@@ -165,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
     record = summary_record(args, mode, sc, pl, rc, rs_text, t_run, bag, png, bags[1:])
     obj = sc.get('objective')
     record.update(controller_summary=result['controller'], cpu_percent=result['cpu_percent'],
+                  threads=result.get('threads') or {},
                   ready=result['ready'], lockstep_objective=lockstep,
                   objective_ratio=obj / lockstep if lockstep and obj is not None else None,
                   options={k: getattr(args, k) for k in ('rt', 'composed', 'placement', 'command_timing')})

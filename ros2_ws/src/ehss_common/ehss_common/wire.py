@@ -5,7 +5,7 @@ Field order of each ``pack(...)`` / ``unpack(...)`` is the message definition's 
 - ``PLANT_STATE``: stamp sec, nanosec, step, time, position, velocity, load_pressure, acceleration,
   current, current_commanded, true_position, true_velocity, true_load_pressure, disturbance,
   load_stiffness, damping, bulk_modulus, valve_closed_by_watchdog (empty frame_id).
-- ``VALVE_COMMAND``: stamp sec, nanosec, step, current.
+- ``VALVE_COMMAND``: stamp sec, nanosec, step, current, reference, saturated.
 - ``JOINT_STATE``: stamp sec, nanosec, position, velocity, effort of the one joint ``piston``.
 - ``CLOCK``: sec, nanosec.
 - ``REFERENCE``: stamp sec, nanosec, step, r, r_dot, r_ddot, r_dddot (``reference_layout(profile)``:

@@ -8,8 +8,8 @@ from ehss_msgs.msg import ValveCommand
 
 
 def test_valve_command_layout_round_trips_through_rclpy() -> None:
-    for k, current in ((0, 0.0), (7, 1.5e-3), (2**40, -0.01)):
-        msg = ValveCommand(step=k, current=current)
+    for k, current, r, sat in ((0, 0.0, 0.0, False), (7, 1.5e-3, 0.2, True), (2**40, -0.01, -1e-3, False)):
+        msg = ValveCommand(step=k, current=current, reference=r, saturated=sat)
         msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 250_000_000
         back = deserialize_message(wire.VALVE_COMMAND.pack_msg(msg), ValveCommand)
         assert back == msg, (k, back)

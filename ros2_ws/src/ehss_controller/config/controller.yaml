@@ -9,6 +9,7 @@
     current_limit: 0.01  # controller current limit |u| <= current_limit (0 = off) [A] (in [0, 10])
     bumpless_tau: 0.05  # decay time constant of the bumpless-transfer offset after a law swap [s] (in [0, 100])
     dt: 0.001  # control period used when plant time does not advance between states [s] (in [1e-06, 1])
+    publish_divider: 10  # publish reference and controller_state for the plant steps k with k % publish_divider == 0 (1 = every step; 10 = 100 Hz at dt = 1 ms); valve_command answers every step and carries the reference r and the saturated flag the score needs (in [1, 100000])
     rt_sched_fifo: false  # run the loop with SCHED_FIFO (needs privileges; refused -> warning) (start-up only (read-only while running))
     rt_priority: 50  # SCHED_FIFO priority (in [1, 99]; start-up only (read-only while running))
     rt_timer_slack_ns: 0  # thread timer slack (0 = leave the default) [ns] (in [0, 10000000]; start-up only (read-only while running))

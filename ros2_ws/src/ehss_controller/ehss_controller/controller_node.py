@@ -4,10 +4,12 @@ A thin wrapper around ``ControllerSession`` (``session.py``: law swap, bumpless 
 republish cache, NaN rollback, reset), which runs the same jitted ``laws.control_step`` as the batch
 simulator. This file owns the loop, the messages, the parameters and the reports:
 
-- answers every ``plant_state`` with exactly one ``valve_command`` carrying its step and stamp (a
-  republished state, same step and time, gets the same command again without advancing the law), then
-  publishes ``reference`` and ``controller_state`` for the same step, after the command (off its
-  critical path). The reference is evaluated at the plant time ``PlantState.time``, so the node behaves
+- answers every ``plant_state`` with exactly one ``valve_command`` carrying its step and stamp, the
+  reference r it tracked and whether u was clipped (a republished state, same step and time, gets the
+  same command again without advancing the law), then publishes ``reference`` and ``controller_state``
+  for the same step, after the command (off its critical path), for the steps k with
+  ``k % publish_divider == 0`` (default 10: 100 Hz at 1 kHz; 1 = every step): fewer messages and
+  wake-ups per tick, while the command carries what the score needs at every step. The reference is evaluated at the plant time ``PlantState.time``, so the node behaves
   the same in lockstep (sim time) and realtime.
 - parameter ``controller`` (choices listed in its descriptor) swaps the law at run time without a jump
   in u; every gain is a parameter ``<law>.<gain>`` (``param_specs``: ranges, units, descriptions from
@@ -84,6 +86,7 @@ class ControllerNode(Node):
         super().__init__('ehss_controller', namespace=kwargs.pop('namespace', '/ehss'), **kwargs)
         cfg = declare(self, TABLE)
         self._cfg = cfg
+        self._divider = int(cfg['publish_divider'])
         gains = {law: [float(cfg[gain_param(law, g.name)]) for g in specs]
                  for law, specs in laws.GAIN_TABLE.items()}
         self.session = ControllerSession(cfg['controller'], gains, cfg['reference'], cfg['current_limit'],
@@ -129,6 +132,8 @@ class ControllerNode(Node):
                 s.dt_fallback = float(value)
             elif name == 'bumpless_tau':
                 s.bumpless_tau = float(value)
+            elif name == 'publish_divider':
+                self._divider = int(value)
             elif '.' in name and name.split('.', 1)[0] in laws.GAIN_TABLE:
                 law, gname = name.split('.', 1)
                 s.set_gain(law, gname, float(value))
@@ -156,7 +161,7 @@ class ControllerNode(Node):
         v = wire.PLANT_STATE.unpack_any(data)
         sec, nsec, step = v[0], v[1], v[2]
         u = self.session.step(step, v[3], v[4], v[5], v[6])
-        self._pub('cmd', self.pub_cmd)(wire.VALVE_COMMAND.pack(sec, nsec, step, u))
+        self._pub('cmd', self.pub_cmd)(self.command_bytes(sec, nsec, step, u))
         if info is not None:
             self.latency.add(info, take_ns, time.time_ns())
         return self._after(sec, nsec, step)
@@ -164,17 +169,27 @@ class ControllerNode(Node):
     def answer(self, step: int, t: float, pos: float, vel: float, prs: float, sec: int, nsec: int) -> float:
         """Composed rig: answer a state given as values (no DDS in between); publishes every topic."""
         u = self.session.step(step, t, pos, vel, prs)
-        self._pub('cmd', self.pub_cmd)(wire.VALVE_COMMAND.pack(sec, nsec, step, u))
+        self._pub('cmd', self.pub_cmd)(self.command_bytes(sec, nsec, step, u))
         self.publish_after(self._after(sec, nsec, step))
         return u
 
+    def command_bytes(self, sec: int, nsec: int, step: int, u: float) -> bytes:
+        """The ``valve_command`` answering ``step`` with ``u`` (after ``session.step``): with the reference
+        r of that step and the saturated flag, so that a bag scores at every step whatever the rate of
+        ``reference`` / ``controller_state``."""
+        s = self.session
+        return wire.VALVE_COMMAND.pack(sec, nsec, step, u, s.r[0], s.u != s.u_unlimited)
+
     def _after(self, sec: int, nsec: int, step: int):
-        """Reference and controller_state bytes of the step just answered (None: nothing to add)."""
+        """Reference and controller_state bytes of the step just answered (None: nothing to add: not
+        answered, or a step between two of ``publish_divider``)."""
         s = self.session
         if s.status == ANSWERED:
             if s.swapped_from is not None:
                 self.get_logger().info(f'switched {s.swapped_from} -> {s.law} at step {step} '
                                        f'(u = {s.u:.6g} A)')
+            if step % self._divider:
+                return None
             ref = wire.reference_layout(s.reference.name).pack(sec, nsec, step, *s.r)
             e1, e2, e3 = s.errors()
             names, est = s.estimates()

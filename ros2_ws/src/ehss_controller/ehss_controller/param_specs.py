@@ -39,6 +39,9 @@ NODE_SPECS: tuple[Spec, ...] = (
     Spec('bumpless_tau', 0.05, 'decay time constant of the bumpless-transfer offset after a law swap', 's',
          0.0, 100.0),
     Spec('dt', 0.001, 'control period used when plant time does not advance between states', 's', 1e-6, 1.0),
+    Spec('publish_divider', 10, 'publish reference and controller_state for the plant steps k with '
+         'k % publish_divider == 0 (1 = every step; 10 = 100 Hz at dt = 1 ms); valve_command answers every '
+         'step and carries the reference r and the saturated flag the score needs', '', 1, 100000),
     Spec('rt_sched_fifo', False, 'run the loop with SCHED_FIFO (needs privileges; refused -> warning)',
          read_only=True),
     Spec('rt_priority', 50, 'SCHED_FIFO priority', '', 1, 99, read_only=True),

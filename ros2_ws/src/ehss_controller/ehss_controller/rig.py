@@ -167,10 +167,11 @@ class ComposedRig:
 
         def emit(k: int, sec: int, nsec: int, smp: tuple, u: float) -> None:
             t_ns = sec * 1_000_000_000 + nsec
-            joint = wire.JOINT_STATE.pack(sec, nsec, smp[2], smp[3], S * smp[4])
-            msgs = [('plant_state', wire.PLANT_STATE.pack(sec, nsec, *smp), p.pub_state),
-                    ('joint_states', joint, p.pub_joint),
-                    ('valve_command', wire.VALVE_COMMAND.pack(sec, nsec, k, u), c.pub_cmd)]
+            msgs = [('plant_state', wire.PLANT_STATE.pack(sec, nsec, *smp), p.pub_state)]
+            if p.joint_states_due(k):
+                msgs.append(('joint_states', wire.JOINT_STATE.pack(sec, nsec, smp[2], smp[3], S * smp[4]),
+                             p.pub_joint))
+            msgs.append(('valve_command', c.command_bytes(sec, nsec, k, u), c.pub_cmd))
             after = c._after(sec, nsec, k) if c.session.status == ANSWERED else None
             if after is not None:
                 msgs += [('reference', after[0], c.pub_ref), ('controller_state', after[1], c.pub_state)]

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehss_lab import procstat
 from ehss_lab.runtime import ManagedProcess, executable
 
 NS = '/ehss'
@@ -369,6 +370,7 @@ def _drive(orch: Orchestrator, args, controller: str, mode: str, n_steps: int, t
     orch.reset()
     t0 = time.monotonic()
     cpu0 = cpu_times(procs)
+    threads0 = procstat.snapshot_all({p.name: p.pid for p in procs})
     if mode == 'lockstep':
         orch.set_plant('paused', False)
         print(f'  [{controller}] running {n_steps} lockstep steps ...', flush=True)
@@ -383,9 +385,12 @@ def _drive(orch: Orchestrator, args, controller: str, mode: str, n_steps: int, t
                                timeout, procs):
             raise RuntimeError(f'the realtime plant reached step {orch.step} of {n_steps} '
                                f'within {timeout:.0f} s')
+    threads1 = procstat.snapshot_all({p.name: p.pid for p in procs})
     t_run = time.monotonic() - t0
     cpu1 = cpu_times(procs)
     orch.cpu_percent = {k: 100.0 * (cpu1[k] - cpu0[k]) / t_run for k in cpu0 if k in cpu1 and t_run > 0}
+    # per thread (by name): CPU, wake-ups and preemptions per tick over the same interval
+    orch.threads = procstat.breakdown_all(threads0, threads1, t_run, n_steps)
     return t_run
 
 
@@ -465,7 +470,8 @@ def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, en
     ctrl = last_json(procs[-1].output(), 'ehss_controller summary: ') or {}
     rec = (last_json(procs[0].output(), '{"recorder":') or {}).get('recorder') or {}
     return {'plant': plant, 'controller': ctrl, 'recorder': rec, 'ready': ready, 'wall_time': t_run,
-            'cpu_percent': getattr(orch, 'cpu_percent', {}), 'pids': {p.name: p.pid for p in procs}}
+            'cpu_percent': getattr(orch, 'cpu_percent', {}), 'threads': getattr(orch, 'threads', {}),
+            'pids': {p.name: p.pid for p in procs}}
 
 
 def resim_text(bag: Path, mode: str) -> str:

@@ -60,7 +60,8 @@
     paused: false  # lockstep: stop publishing new steps (services still work)
     max_steps: 0  # lockstep: pause after reaching this step (0 = never) (in [0, 4611686018427387904])
     max_step_request: 600000  # largest steps of one ehss_plant/step call (600 s of plant time at dt = 1 ms); a larger request is refused with this limit in its reason (a call blocks the plant's services while it runs: ~50 us a step here, so up to ~30 s at the default) [steps] (in [1, 100000000])
-    publish_joint_states: true  # also publish sensor_msgs/JointState every tick
+    publish_joint_states: true  # also publish sensor_msgs/JointState (every joint_states_divider-th step)
+    joint_states_divider: 10  # publish joint_states for the steps k with k % joint_states_divider == 0 (1 = every step; 10 = 100 Hz at dt = 1 ms); plant_state goes out every step (in [1, 100000])
     publish_clock: true  # lockstep: publish /clock (rosgraph_msgs/Clock) every step
     diagnostics_period: 1.0  # period of /diagnostics reports [s] (in [0.05, 60])
     rt_sched_fifo: false  # realtime: run the loop thread with SCHED_FIFO (needs privileges) (start-up only (read-only while running))

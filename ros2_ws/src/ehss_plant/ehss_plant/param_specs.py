@@ -103,7 +103,10 @@ NODE_SPECS: tuple[Spec, ...] = (
          'dt = 1 ms); a larger request is refused with this limit in its reason (a call blocks the '
          "plant's services while it runs: ~50 us a step here, so up to ~30 s at the default)", 'steps', 1,
          10**8),
-    Spec('publish_joint_states', True, 'also publish sensor_msgs/JointState every tick'),
+    Spec('publish_joint_states', True, 'also publish sensor_msgs/JointState (every joint_states_divider-th '
+         'step)'),
+    Spec('joint_states_divider', 10, 'publish joint_states for the steps k with k % joint_states_divider '
+         '== 0 (1 = every step; 10 = 100 Hz at dt = 1 ms); plant_state goes out every step', '', 1, 100000),
     Spec('publish_clock', True, 'lockstep: publish /clock (rosgraph_msgs/Clock) every step'),
     Spec('diagnostics_period', 1.0, 'period of /diagnostics reports', 's', 0.05, 60.0),
     Spec('rt_sched_fifo', False, 'realtime: run the loop thread with SCHED_FIFO (needs privileges)',

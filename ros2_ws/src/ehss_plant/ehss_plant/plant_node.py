@@ -150,10 +150,15 @@ class PlantNode(Node):
         cfg = self._cfg
         if self.pub_clock is not None and cfg['publish_clock']:
             self._pub('clock', self.pub_clock)(wire.CLOCK.pack(sec, nsec))
-        if cfg['publish_joint_states']:
+        if cfg['publish_joint_states'] and s.k % cfg['joint_states_divider'] == 0:
             self._pub('joint', self.pub_joint)(wire.JOINT_STATE.pack(sec, nsec, sample[2], sample[3],
                                                                      s.params.S * sample[4]))
         return sample, sec, nsec
+
+    def joint_states_due(self, k: int) -> bool:
+        """joint_states goes out with state ``k`` (``publish_joint_states``, every ``joint_states_divider``-th
+        step)."""
+        return bool(self._cfg['publish_joint_states']) and k % self._cfg['joint_states_divider'] == 0
 
     def _pub(self, key: str, publisher):
         raw = self._raw.get(key)
@@ -166,7 +171,7 @@ class PlantNode(Node):
         self._command(data, None)
 
     def _command(self, data: bytes, info: dict | None) -> None:
-        _sec, _nsec, step, u = wire.VALVE_COMMAND.unpack_any(data)
+        _sec, _nsec, step, u, _r, _sat = wire.VALVE_COMMAND.unpack_any(data)
         s = self.session
         if info is not None:
             self.loop.command_info(step, info, self.mode == 'realtime')
@@ -384,7 +389,7 @@ class PlantNode(Node):
         m.plant_advance_carry(x, 0.0, 0.0, 0.5 * s.dt, s.p, 0.0, 0.0)
         s.sample()
         wire.PLANT_STATE.pack(0, 0, *s.sample())
-        wire.VALVE_COMMAND.unpack(wire.VALVE_COMMAND.pack(0, 0, 0, 0.0))
+        wire.VALVE_COMMAND.unpack(wire.VALVE_COMMAND.pack(0, 0, 0, 0.0, 0.0, False))
         freeze_heap()
         return time.monotonic() - t0
 

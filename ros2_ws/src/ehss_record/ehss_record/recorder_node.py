@@ -5,7 +5,8 @@ the tuner for confirmation episodes and by ``tools/ehss demo``).
 Subscriptions are made when a topic's first publisher appears, with the publishers' QoS
 (best-effort if any publisher is, so nothing is refused) and ``raw=True`` (the bytes go to the bag
 untouched but trimmed to their exact CDR length). Lost messages are found, for ehss_msgs types with a
-``step`` field, as gaps in the step sequence (``step_gaps``); ``received`` per topic can be compared with
+``step`` field, as gaps in the step sequence (``step_gaps``, counted on the topic's stride: a topic published
+every 10th step misses nothing when its steps go 0, 10, 20); ``received`` per topic can be compared with
 what the publisher sent.
 
 The node's parameters are the table ``ehss_record.param_specs.RECORDER`` (docs/recording.md). On exit it
@@ -16,6 +17,7 @@ prints one JSON line ``{"recorder": {...stats}}``; bad start-up input exits 2 wi
 from __future__ import annotations
 
 import json
+import math
 import struct
 import sys
 import time
@@ -67,9 +69,27 @@ class TopicStats:
 
     type: str
     received: int = 0
-    step_gaps: int = 0     #: missing steps between consecutive messages (ehss_msgs step types)
+    step_gaps: int = 0     #: missing messages between consecutive ones, on the topic's stride (ehss_msgs step types)
     repeats: int = 0       #: messages whose step did not increase (e.g. after a reset)
+    stride: int = 0        #: steps between messages: gcd of the increments (1 = every step; a publish divider)
     last_step: int = -1
+    _span: int = 0         #: sum of the step increments
+    _increments: int = 0   #: number of increments
+
+    def add_step(self, k: int) -> None:
+        """Account message step ``k``: gaps = increments' sum / stride - increments (retroactive when the
+        stride shrinks), repeats when the step does not increase."""
+        last = self.last_step
+        if last >= 0:
+            d = k - last
+            if d > 0:
+                self.stride = math.gcd(self.stride, d)
+                self._span += d
+                self._increments += 1
+                self.step_gaps = self._span // self.stride - self._increments
+            else:
+                self.repeats += 1
+        self.last_step = k
 
 
 class BagRecorder:
@@ -243,13 +263,7 @@ class BagRecorder:
             t = clock.now().nanoseconds if clock is not None else time.time_ns()
             st.received += 1
             if has_step:
-                k = step_of(data)
-                if st.last_step >= 0:
-                    if k > st.last_step + 1:
-                        st.step_gaps += k - st.last_step - 1
-                    elif k <= st.last_step:
-                        st.repeats += 1
-                st.last_step = k
+                st.add_step(step_of(data))
             if self.error is None:
                 try:
                     write(name, data, t)
@@ -267,7 +281,8 @@ class BagRecorder:
     # -- results
     def summary(self) -> dict[str, Any]:
         """Figures of the recording so far (per topic and totals)."""
-        topics = {n: {k: v for k, v in asdict(s).items() if k != 'last_step'} for n, s in self.stats.items()}
+        topics = {n: {k: v for k, v in asdict(s).items() if k != 'last_step' and not k.startswith('_')}
+                  for n, s in self.stats.items()}
         for n, s in topics.items():
             s['recorded'] = self.writer.topics[n].count if n in self.writer.topics else 0
         return {

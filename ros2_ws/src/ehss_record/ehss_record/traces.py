@@ -7,7 +7,10 @@ objective of eq. (5.1) and the metrics with ``ehss_controller.objective`` (the t
 
 Conventions: t = (step - first step) * dt with dt from the recorded plant times; e1 = true (noise-free)
 position - r, the tracking error the paper plots; u = the commanded valve current of valve_command.
-Steps whose reference or command message was lost take the previous value (both are held signals);
+r and the saturated flag per step come from ``reference`` / ``controller_state`` where they hold the step,
+else from the command's own ``reference`` / ``saturated`` fields (the controller publishes those two topics
+every ``publish_divider``-th step by default; its command carries them at every step). Steps whose
+reference or command message was lost take the previous value (both are held signals);
 plant states lost are interpolated between their neighbours; ``BagTraces.info`` counts all of them;
 ``BagTraces.bag_report`` says what reading the bag skipped (a damaged or cut file).
 """
@@ -77,14 +80,14 @@ def load_traces(path: str | os.PathLike, label: str | None = None,
     cols: dict[str, dict[str, list]] = {
         'plant_state': {'step': [], 'time': [], 'position': [], 'true_position': []},
         'reference': {'step': [], 'r': []},
-        'valve_command': {'step': [], 'current': []},
+        'valve_command': {'step': [], 'current': [], 'reference': [], 'saturated': []},
         'controller_state': {'step': [], 'saturated': [], 'controller': []},
     }
     by_topic = {v: k for k, v in names.items() if v}
     for raw, msg in reader.decoded(list(by_topic)):
         c = cols[by_topic[raw.topic]]
         for f in c:
-            c[f].append(getattr(msg, f))
+            c[f].append(getattr(msg, f, None))   # None: a field the bag's schema lacks (older ValveCommand)
     ps = {k: np.asarray(v) for k, v in cols['plant_state'].items()}
     i0 = last_episode(ps['step'])
     ps = {k: v[i0:] for k, v in ps.items()}
@@ -98,10 +101,11 @@ def load_traces(path: str | os.PathLike, label: str | None = None,
         ps = {k: (full if k == 'step' else np.interp(full, steps, v.astype(float))) for k, v in ps.items()}
         steps = full
 
-    def per_step(name: str, fld: str, default: float = np.nan) -> np.ndarray:
+    def per_step(name: str, fld: str, default: float = np.nan, into: np.ndarray | None = None) -> np.ndarray:
         c = cols[name]
-        out = np.full(steps.size, default, dtype=object if fld == 'controller' else float)
-        if not c['step']:
+        out = np.full(steps.size, default, dtype=object if fld == 'controller' else float) if into is None \
+            else into
+        if not c['step'] or any(v is None for v in c[fld]):
             return out
         s = np.asarray(c['step'])
         v = np.asarray(c[fld], dtype=object if fld == 'controller' else float)
@@ -113,6 +117,12 @@ def load_traces(path: str | os.PathLike, label: str | None = None,
         return out
 
     u = per_step('valve_command', 'current')
+    # the command's own r / saturated at every step it answered (None in bags of the older ValveCommand);
+    # reference / controller_state override them where they hold the step
+    r_topic = per_step('reference', 'r')
+    r_all = per_step('reference', 'r', into=per_step('valve_command', 'reference'))
+    r_from_cmd = int(np.sum(np.isnan(r_topic) & ~np.isnan(r_all)))
+    sat_all = per_step('controller_state', 'saturated', into=per_step('valve_command', 'saturated'))
     have_cmd = ~np.isnan(u)
     if not have_cmd.any():
         raise BagError(f'{path}: no valve_command answers a recorded plant step')
@@ -122,8 +132,8 @@ def load_traces(path: str | os.PathLike, label: str | None = None,
     sl = slice(first, last + 1)
     steps_k = steps[sl]
     u, n_u = _hold_fill(u[sl])
-    r, n_r = _hold_fill(per_step('reference', 'r')[sl])
-    sat = per_step('controller_state', 'saturated')[sl] if cols['controller_state']['step'] else None
+    r, n_r = _hold_fill(r_all[sl])
+    sat = sat_all[sl] if not np.isnan(sat_all).all() else None
     ctrl_names = [c for c in cols['controller_state']['controller'] if c]
     controller = ctrl_names[-1] if ctrl_names else ''
     times = ps['time'][sl].astype(float)
@@ -145,6 +155,7 @@ def load_traces(path: str | os.PathLike, label: str | None = None,
                   true_position=true_pos, r=r,
                   u=u, e1=e1, saturated=None if sat is None else np.nan_to_num(sat).astype(bool), dt=dt,
                   info={'filled_commands': n_u, 'filled_references': n_r, 'steps': int(steps_k.size),
+                        'references_from_commands': r_from_cmd,
                         'interpolated_states': missing_states, 'nonfinite_from_step': nonfinite_from},
                   bag_report=reader.report)
 

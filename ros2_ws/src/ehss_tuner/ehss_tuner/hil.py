@@ -162,6 +162,7 @@ class Rig:
         self._bag_ready = None         # the same, opened before the rig is touched, not yet recording
         self._bag_error = ''
         self._recorded_last: dict[str, int] = {}
+        self._recorded_stride: dict[str, int] = {}
         self.progress = RigProgress(self.name)
         self.snapshot: dict | None = None
         self.evaluations = 0
@@ -205,13 +206,20 @@ class Rig:
             if self._col is not None:
                 k = header_step(data)
                 if 0 <= k <= self._col.n:
-                    self._recorded_last[name] = max(self._recorded_last.get(name, -1), k)
+                    last = self._recorded_last.get(name, -1)
+                    if k > last >= 0:   # the topic's stride (the controller's publish_divider)
+                        self._recorded_stride[name] = math.gcd(self._recorded_stride.get(name, 0), k - last)
+                    self._recorded_last[name] = max(last, k)
                     if self._bag is not None:
                         self._write(name, data, k)
         return cb
 
     def _recorded_up_to(self, k: int) -> bool:
-        return len(self._recorded_last) == len(self._rec_subs) and min(self._recorded_last.values()) >= k
+        """Every recorded topic has its last sample at or before step ``k`` (on its stride)."""
+        if len(self._recorded_last) != len(self._rec_subs):
+            return False
+        strides = self._recorded_stride
+        return all(last >= k - k % max(strides.get(n, 1), 1) for n, last in self._recorded_last.items())
 
     def _collect(self, pred: Callable[[], bool], timeout: float, stall: float | None = None,
                  poll: float = 0.0) -> bool:
@@ -406,7 +414,7 @@ class Rig:
         self._reset_both(seed)
         col = self._col = _Collector(n)
         self._bag, self._bag_ready = self._bag_ready, None  # record from the episode's step 0 on
-        self._recorded_last = {}
+        self._recorded_last, self._recorded_stride = {}, {}
         budget = self.timeout + n * self.step_timeout
         try:
             self._set(self.cli_plant_set, {'max_steps': n, 'paused': False}, 'start plant')
@@ -456,6 +464,7 @@ class Rig:
         """A bag of the episode (``open_episode_bag``), written from the collected messages."""
         w, topics = open_episode_bag(path, self.ns, plant_params, seed)
         self._bag_ready, self._bag_error, self._recorded_last = (w, topics, dt), '', {}
+        self._recorded_stride = {}
         self._ensure_record_subscriptions()
 
     def _ensure_record_subscriptions(self) -> None:
