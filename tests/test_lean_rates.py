@@ -26,7 +26,7 @@ def test_recorder_counts_gaps_on_the_topic_stride() -> None:
         tenth.add_step(k)
     assert (tenth.stride, tenth.step_gaps) == (10, 1)
     late = TopicStats(type='ehss_msgs/msg/Reference')
-    for k in (0, 20, 30, 40):                   # the first increment hides a loss: found once the stride shows
+    for k in (0, 20, 30, 40):                   # a loss in the first increment: found once the stride shows
         late.add_step(k)
     assert (late.stride, late.step_gaps) == (10, 1)
     reset = TopicStats(type='ehss_msgs/msg/Reference')

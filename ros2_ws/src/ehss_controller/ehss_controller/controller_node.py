@@ -9,8 +9,9 @@ simulator. This file owns the loop, the messages, the parameters and the reports
   same command again without advancing the law), then publishes ``reference`` and ``controller_state``
   for the same step, after the command (off its critical path), for the steps k with
   ``k % publish_divider == 0`` (default 10: 100 Hz at 1 kHz; 1 = every step): fewer messages and
-  wake-ups per tick, while the command carries what the score needs at every step. The reference is evaluated at the plant time ``PlantState.time``, so the node behaves
-  the same in lockstep (sim time) and realtime.
+  wake-ups per tick, while the command carries what the score needs at every step. The reference is
+  evaluated at the plant time ``PlantState.time``, so the node behaves the same in lockstep (sim time)
+  and realtime.
 - parameter ``controller`` (choices listed in its descriptor) swaps the law at run time without a jump
   in u; every gain is a parameter ``<law>.<gain>`` (``param_specs``: ranges, units, descriptions from
   ``laws.GAIN_TABLE``), settable at run time (the active law's gain change is bumpless too) and from YAML

@@ -69,9 +69,9 @@ class TopicStats:
 
     type: str
     received: int = 0
-    step_gaps: int = 0     #: missing messages between consecutive ones, on the topic's stride (ehss_msgs step types)
+    step_gaps: int = 0     #: messages missing between consecutive ones, on the topic's stride (step types)
     repeats: int = 0       #: messages whose step did not increase (e.g. after a reset)
-    stride: int = 0        #: steps between messages: gcd of the increments (1 = every step; a publish divider)
+    stride: int = 0        #: steps between messages: gcd of the increments (1 = every step; a divider)
     last_step: int = -1
     _span: int = 0         #: sum of the step increments
     _increments: int = 0   #: number of increments
