@@ -64,15 +64,35 @@ def test_every_discovery_setting_is_localhost() -> None:
     assert seen >= 4  # the env script and the runtime's CONTAINMENT_ENV, each both variables
 
 
-def test_no_static_peers_or_dds_profiles() -> None:
-    bad = re.compile(r'ROS_STATIC_PEERS\s*=|FASTRTPS_DEFAULT_PROFILES_FILE|FASTDDS_DEFAULT_PROFILES_FILE|'
-                     r'CYCLONEDDS_URI|initialPeersList|<peer>|ROS_DISCOVERY_SERVER')
+PROFILE = ROOT / 'ros2_ws' / 'src' / 'ehss_lab' / 'config' / 'fastdds_profile.xml'
+
+
+def test_no_static_peers_and_only_the_labs_dds_profile() -> None:
+    """Nothing names static peers or a discovery server; the one DDS profile is the lab's own
+    (ehss_lab/config/fastdds_profile.xml), pinned in one place (ehss_lab.runtime; the launch file for a ROS
+    installation), and it adds no locator, peer or interface: discovery stays where the ROS variables put
+    it."""
+    bad = re.compile(r'ROS_STATIC_PEERS\s*=|FASTRTPS_DEFAULT_PROFILES_FILE|CYCLONEDDS_URI|initialPeersList|'
+                     r'<peer>|ROS_DISCOVERY_SERVER')
+    pinned = re.compile(r"""FASTDDS_DEFAULT_PROFILES_FILE['"]?\s*[,=:)]""")
+    allowed = {ROOT / 'ros2_ws' / 'src' / 'ehss_lab' / 'ehss_lab' / 'runtime.py',
+               ROOT / 'ros2_ws' / 'src' / 'ehss_lab' / 'launch' / 'hil.launch.py', ROOT / 'ehss-env.sh'}
     for f in _files():
         if f.resolve() == THIS:
             continue
-        m = bad.search(_read(f))
+        text = _read(f)
+        m = bad.search(text)
         assert m is None, f'{f.relative_to(ROOT)} configures DDS peers/profiles: {m.group(0)!r}'
-    assert not list(ROOT.glob('*.xml')) and not list((ROOT / 'ros2_ws' / 'src').rglob('*profile*.xml'))
+        if f.suffix != '.md' and f.resolve() not in allowed:
+            m = pinned.search(text)
+            assert m is None, f'{f.relative_to(ROOT)} sets the Fast DDS profile outside ehss_lab.runtime'
+    assert not list(ROOT.glob('*.xml'))
+    assert sorted((ROOT / 'ros2_ws' / 'src').rglob('*profile*.xml')) == [PROFILE]
+    xml = _read(PROFILE)
+    for tag in ('Locator', 'locator', 'peer', 'interfaceWhiteList', 'interfaces', 'discovery_config',
+                'discoveryProtocol', 'domainId', 'address'):
+        assert f'<{tag}' not in xml, f'{PROFILE.name} sets <{tag}>: it may widen discovery'
+    assert runtime.fastdds_profile({}) == PROFILE.resolve()
 
 
 def test_env_script_and_ci_path_keep_discovery_local() -> None:
@@ -148,6 +168,7 @@ def test_started_node_environment_is_localhost_even_when_the_parent_asks_for_sub
         proc.stop()
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_LOCALHOST_ONLY'] == '1'
     assert env['ROS_DOMAIN_ID'] == os.environ['ROS_DOMAIN_ID']
+    assert env['FASTDDS_DEFAULT_PROFILES_FILE'] == str(PROFILE.resolve())   # the lab's Fast DDS profile
     # the env script overrides a hostile parent environment
     hostile = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET', ROS_LOCALHOST_ONLY='0')
     out = subprocess.run(  # no ROS process in here: only the variables are read back

@@ -43,6 +43,13 @@ CONTAINMENT_ENV: dict[str, str] = {
     'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
     'RMW_FASTRTPS_PUBLICATION_MODE': 'SYNCHRONOUS',
 }
+#: the lab's Fast DDS profile (docs/plant.md "Fast DDS profile"): shared-memory transport for user data,
+#: UDPv4 (on localhost, by the discovery range above) for discovery. apply_containment() points
+#: FASTDDS_PROFILE_VAR at it in every ROS process of the lab; PROFILE_CHOICE_VAR=none runs without it (the
+#: baseline of bench realtime), PROFILE_CHOICE_VAR=/path/file.xml uses another file.
+FASTDDS_PROFILE_VAR = 'FASTDDS_DEFAULT_PROFILES_FILE'
+PROFILE_CHOICE_VAR = 'EHSS_FASTDDS_PROFILE'
+PROFILE_NAME = 'fastdds_profile.xml'
 #: ids a run reserves by lock file (Fast DDS ports limit ROS_DOMAIN_ID to <= 232)
 DOMAIN_RANGE = range(120, 233)
 #: ids the env script gives interactive shells (a hash of the checkout path); disjoint from DOMAIN_RANGE
@@ -57,10 +64,47 @@ DEFAULT_LOCK_DIR = Path(tempfile.gettempdir()) / 'ehss-ros-domains'
 
 # ------------------------------------------------------------------------------------ the environment
 def apply_containment(env: MutableMapping[str, str] | None = None) -> MutableMapping[str, str]:
-    """Put CONTAINMENT_ENV into ``env`` (default: this process's environment, before rclpy starts)."""
+    """Put CONTAINMENT_ENV and the lab's Fast DDS profile (``fastdds_profile``) into ``env`` (default: this
+    process's environment, before rclpy starts). A bad ``EHSS_FASTDDS_PROFILE`` raises ValueError."""
     env = os.environ if env is None else env
     env.update(CONTAINMENT_ENV)
+    profile = fastdds_profile(env)
+    if profile is None:
+        env.pop(FASTDDS_PROFILE_VAR, None)
+    else:
+        env[FASTDDS_PROFILE_VAR] = str(profile)
     return env
+
+
+def default_fastdds_profile() -> Path:
+    """The profile the lab ships: ``ros2_ws/src/ehss_lab/config/fastdds_profile.xml`` in a checkout (or a
+    symlink install), ``share/ehss_lab/config/`` of an installed ehss_lab."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[1] / 'config' / PROFILE_NAME]
+    if len(here.parents) > 4:   # <prefix>/lib/pythonX.Y/site-packages/ehss_lab/runtime.py
+        candidates.append(here.parents[4] / 'share' / 'ehss_lab' / 'config' / PROFILE_NAME)
+    for c in candidates:
+        if c.is_file():
+            return c
+    return candidates[0]
+
+
+def fastdds_profile(env: MutableMapping[str, str] | None = None) -> Path | None:
+    """The Fast DDS profile file of the lab's ROS processes: ``EHSS_FASTDDS_PROFILE`` from ``env`` (default
+    this process's): unset or ``default`` = the shipped one, ``none`` = no profile (Fast DDS defaults), a
+    path = that file (ValueError when it is not a file)."""
+    env = os.environ if env is None else env
+    choice = env.get(PROFILE_CHOICE_VAR, '').strip()
+    if choice.lower() in ('', 'default'):
+        path = default_fastdds_profile()
+    elif choice.lower() == 'none':
+        return None
+    else:
+        path = Path(choice).expanduser().resolve()
+    if not path.is_file():
+        raise ValueError(f'{PROFILE_CHOICE_VAR}: the Fast DDS profile {path} is not a file '
+                         f'(use a path, "default" or "none")')
+    return path
 
 
 def ros_env(extra: dict[str, str] | None = None, *, log_dir: Path | str | None = None,
@@ -89,6 +133,16 @@ def env_script_lines(root: Path | str) -> list[str]:
     root = Path(root)
     dom = env_script_domain(root)
     lines = [f'export {k}={v}' for k, v in CONTAINMENT_ENV.items()]
+    # the shipped profile of this checkout, unless EHSS_FASTDDS_PROFILE (none / a path) says otherwise:
+    # the tools re-apply the choice (apply_containment)
+    profile = root / 'ros2_ws' / 'src' / 'ehss_lab' / 'config' / PROFILE_NAME
+    lines += [
+        f'case "${{{PROFILE_CHOICE_VAR}:-default}}" in',
+        f'  default) export {FASTDDS_PROFILE_VAR}="{profile}" ;;',
+        f'  none) unset {FASTDDS_PROFILE_VAR} ;;',
+        f'  *) export {FASTDDS_PROFILE_VAR}="${{{PROFILE_CHOICE_VAR}}}" ;;',
+        'esac',
+    ]
     lines += [
         f'export {ENV_SCRIPT_DOMAIN_VAR}={dom}',
         f'export ROS_DOMAIN_ID="${{ROS_DOMAIN_ID:-{dom}}}"',
@@ -393,7 +447,8 @@ def machine(loadavg_at_start: Sequence[float] | None = None) -> dict:
     out = {'node': platform.node(), 'cpu': cpu_model(), 'cpus': os.cpu_count(),
            'python': platform.python_version(), 'platform': platform.platform(),
            'rmw': os.environ.get('RMW_IMPLEMENTATION', ''),
-           'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', '')}
+           'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', ''),
+           'fastdds_profile': os.environ.get(FASTDDS_PROFILE_VAR, '')}
     for key, dist in VERSIONED.items():
         out[key] = _version(dist)
     if loadavg_at_start is not None:

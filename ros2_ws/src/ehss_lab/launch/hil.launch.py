@@ -12,13 +12,15 @@ params file exists (ros2_ws/src/ehss_lab/test/test_lab_launch.py).
 Parameters come from the packages' params files (``share/<pkg>/config/*.yaml``, overridable by the
 ``*_params`` arguments), then from the arguments below. In lockstep mode the controller runs on the
 plant's ``/clock`` (``use_sim_time``) and the plant starts the exchange once the controller is matched.
+The nodes read the lab's Fast DDS profile (``share/ehss_lab/config/fastdds_profile.xml``, as
+``tools/ehss`` pins it; ``fastdds_profile:=''`` for Fast DDS's defaults, docs/plant.md "Fast DDS profile").
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
@@ -47,6 +49,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('controller_params',
                               default_value=_config('ehss_controller', 'controller.yaml'),
                               description='params file of the controller node (e.g. a tune\'s params.yaml)'),
+        DeclareLaunchArgument('fastdds_profile', default_value=_config('ehss_lab', 'fastdds_profile.xml'),
+                              description="Fast DDS profile of the nodes ('' = Fast DDS's defaults)"),
+        SetEnvironmentVariable('FASTDDS_DEFAULT_PROFILES_FILE', LaunchConfiguration('fastdds_profile')),
         Node(package='ehss_plant', executable='plant', name='ehss_plant', namespace=namespace,
              parameters=[LaunchConfiguration('plant_params'), {'mode': mode}], output='screen'),
         Node(package='ehss_controller', executable='controller', name='ehss_controller', namespace=namespace,

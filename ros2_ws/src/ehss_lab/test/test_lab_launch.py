@@ -50,14 +50,14 @@ def test_launch_file_matches_what_the_workspace_installs() -> None:
     assert mods - {'os'} == {'launch', 'launch_ros', 'ament_index_python'} and mods - {'os'} <= deps
     assert (runtime.install_dir() / 'ehss_lab' / 'share' / 'ehss_lab' / 'launch' / LAUNCH.name).is_file()
 
-    # params files: _config('pkg', 'file.yaml') -> install/pkg/share/pkg/config/file.yaml
+    # params files: _config('pkg', 'file.yaml') -> install/pkg/share/pkg/config/file.yaml (and the profile)
     params_files = {}
     for c in _calls(tree, '_config'):
         pkg, name = (a.value for a in c.args)
         path = runtime.install_dir() / pkg / 'share' / pkg / 'config' / name
         assert path.is_file(), f'{LAUNCH.name} loads {path}, which is not installed'
         params_files[pkg] = path
-    assert set(params_files) == {'ehss_plant', 'ehss_controller'}
+    assert set(params_files) == {'ehss_plant', 'ehss_controller', 'ehss_lab'}   # ehss_lab: the DDS profile
 
     nodes = _calls(tree, 'Node')
     assert len(nodes) == 3
