@@ -2,7 +2,7 @@
 """Benchmark: the lab's main job in real time (``tools/ehss demo``: plant + controller + recorder, the
 paper's 0.2 m step, d = 0.1 m/s), N consecutive runs per configuration.
 
-Configurations (``--configs``, default ``default,rt,composed,none``):
+Configurations (``--configs``, default ``default,old,rt,composed``):
 
 - ``default``: ``tools/ehss demo`` as a user runs it (separate processes over DDS).
 - ``rt``: ``tools/ehss demo --rt`` (SCHED_FIFO, timer slack, plant busy-wait where permitted; recorder at
@@ -10,6 +10,12 @@ Configurations (``--configs``, default ``default,rt,composed,none``):
 - ``composed``: ``tools/ehss demo --composed`` (plant and controller in one process).
 - ``none``: ``tools/ehss demo --placement none`` (the default without its CPU placement -- plant and
   controller on one CPU, the recorder on the other -- and the kernel deciding: what the placement buys).
+- ``old``: the loop before issue 25 (``EHSS_FASTDDS_PROFILE=none``, ``joint_states_divider:=1``,
+  ``publish_divider:=1``: every topic every tick over Fast DDS's default transports), the same-run
+  baseline (``--baseline``) every other configuration is compared with, figure by figure: on-time
+  fraction, late + missing, messages per tick, and per process CPU %, CPU us per tick and wake-ups per tick.
+- ``noprofile`` / ``fullrate``: one lever at a time (the decimated topics without the Fast DDS profile; the
+  profile with every topic every tick).
 - any ``NAME=FLAGS`` adds a configuration with those demo flags, e.g. ``split=--placement split``.
 
 Per run (from the demo's summary.json): on-time fraction, late, missing, ticks (on time + late + missing =
@@ -24,7 +30,7 @@ fresh clone); ``--cold empty`` clears it and lets the first run's nodes compile 
 the bridge (``tools/ehss live`` on a free port, no dashboard) and a viewer subscribed to every channel
 (``ehss_live live_client``), or the command CMD.
 
-    benchmarks/bench_realtime.py                       # 5 x 20 s per configuration (the lead's final run)
+    benchmarks/bench_realtime.py --cold setup --interleave   # 5 x 20 s per configuration (the final run)
     benchmarks/bench_realtime.py --quick               # 2 x 5 s per configuration
     benchmarks/bench_realtime.py --configs default,split='--placement split' --runs 3 --duration 10
 
@@ -51,7 +57,16 @@ sys.path.insert(0, str(ROOT / 'tools'))
 
 from ehss_lab import bench, runtime  # noqa: E402
 
-CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none']}
+#: the loop before issue 25 (every topic every tick, Fast DDS's default transports): the same-run baseline
+OLD_FLAGS = ['EHSS_FASTDDS_PROFILE=none', '--plant-param', 'joint_states_divider:=1',
+             '--controller-param', 'publish_divider:=1']
+CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none'],
+           'old': OLD_FLAGS,
+           # one lever at a time: the decimated topics without the profile, the profile at full rate
+           'noprofile': ['EHSS_FASTDDS_PROFILE=none'],
+           'fullrate': ['--plant-param', 'joint_states_divider:=1',
+                        '--controller-param', 'publish_divider:=1']}
+DEFAULT_CONFIGS = 'default,old,rt,composed'
 #: targets (2-vCPU VM, recorder running, every one of the runs): min on-time fraction, 0 missing,
 #: |objective / lockstep - 1| <= 0.5 %, each process <= 15 % of a core (issue 25)
 TARGET_ON_TIME = {'default': 0.998, 'rt': 0.9999, 'composed': 1.0}
@@ -62,9 +77,12 @@ TICK_US = 1000.0
 
 def _config_flags(spec: str) -> tuple[str, list[str]]:
     """``NAME=[VAR=value ...] DEMO_FLAGS``: leading upper-case assignments become the run's environment."""
-    if '=' in spec:
+    if '=' in spec and spec.split('=', 1)[0] not in CONFIGS:
         name, flags = spec.split('=', 1)
         return name, shlex.split(flags)
+    if '=' in spec:
+        raise SystemExit(f'configuration {spec!r}: {spec.split("=", 1)[0]!r} is a built-in name; '
+                         'pick another')
     if spec not in CONFIGS:
         raise SystemExit(f'unknown configuration {spec!r}: use one of {sorted(CONFIGS)} or NAME=FLAGS')
     return spec, CONFIGS[spec]
@@ -140,9 +158,10 @@ def run_once(name: str, flags: list[str], i: int, duration: float, out: Path, li
     live = _start_live(live_cmd, run_dir / 'live.log', duration * 6 + 600)
     t0 = time.monotonic()
     env = dict(os.environ)
+    assigned = {}
     while flags and re.match(r'^[A-Z_][A-Z0-9_]*=', flags[0]):
         k, v = flags[0].split('=', 1)
-        env[k] = v
+        env[k] = assigned[k] = v
         flags = flags[1:]
     try:
         cmd = [sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'demo',
@@ -152,7 +171,8 @@ def run_once(name: str, flags: list[str], i: int, duration: float, out: Path, li
     finally:
         _stop_live(live)
     (run_dir / 'demo.out').write_text(proc.stdout + proc.stderr)
-    row = {'config': name, 'run': i, 'flags': flags, 'wall_s': time.monotonic() - t0, 'exit': proc.returncode,
+    row = {'config': name, 'run': i, 'flags': flags, 'env': assigned, 'wall_s': time.monotonic() - t0,
+           'exit': proc.returncode,
            'loadavg_after': os.getloadavg()}
     if proc.returncode != 0 or not (run_dir / 'summary.json').is_file():
         row['error'] = (proc.stderr or proc.stdout)[-1500:]
@@ -293,6 +313,56 @@ def assess(name: str, rows: list[dict]) -> dict:
                 'threads': thread_medians(ok)}}
 
 
+def _proc_total(r: dict, proc: str, key: str):
+    return (((r.get('threads') or {}).get(proc) or {}).get('total') or {}).get(key)
+
+
+def versus_baseline(rows: list[dict], name: str, base: str) -> list[dict]:
+    """Figure rows of configuration ``name`` against ``base`` measured in the same run (medians over each
+    one's runs): on-time fraction, late + missing per run, and per process CPU %, CPU us per tick and
+    wake-ups per tick (the per-thread breakdown's totals); messages per tick the recorder received."""
+    a = [r for r in rows if r['config'] == name and 'error' not in r]
+    b = [r for r in rows if r['config'] == base and 'error' not in r]
+    if not a or not b:
+        return []
+    n = min(len(a), len(b))
+    bl = f'{base} (same run, interleaved)'
+    out = [bench.figure(f'{name}: on-time fraction', None, 'fraction of ticks', bl, None, repeats=n,
+                        better='higher', samples=[r.get('on_time_fraction') for r in a],
+                        baseline_samples=[r.get('on_time_fraction') for r in b]),
+           bench.figure(f'{name}: late + missing answers per run', None, 'answers', bl, None, repeats=n,
+                        samples=[(r.get('late') or 0) + (r.get('missing') or 0) for r in a],
+                        baseline_samples=[(r.get('late') or 0) + (r.get('missing') or 0) for r in b]),
+           bench.figure(f'{name}: messages per tick (recorder)', None, 'messages', bl, None, repeats=n,
+                        samples=[(r.get('messages_per_tick') or {}).get('total') for r in a],
+                        baseline_samples=[(r.get('messages_per_tick') or {}).get('total') for r in b])]
+    procs = sorted({p for r in a for p in (r.get('cpu_percent') or {})})
+    for proc in procs:
+        out.append(bench.figure(f'{name}: {proc} CPU', None, '% of a core', bl, None, repeats=n,
+                                target=f'value <= {TARGET_CPU}',
+                                samples=[(r.get('cpu_percent') or {}).get(proc) for r in a],
+                                baseline_samples=[(r.get('cpu_percent') or {}).get(proc) for r in b]))
+        for key, unit in (('cpu_us_per_tick', 'us of CPU per tick (all threads)'),
+                          ('wakeups_per_tick', 'wake-ups per tick (voluntary switches, all threads)')):
+            out.append(bench.figure(f'{name}: {proc} {key.replace("_", " ")}', None, unit, bl, None,
+                                    repeats=n, samples=[_proc_total(r, proc, key) for r in a],
+                                    baseline_samples=[_proc_total(r, proc, key) for r in b]))
+    return out
+
+
+def print_versus(rows: list[dict], names: list[str], base: str) -> dict[str, list[dict]]:
+    """``versus_baseline`` of every configuration but ``base`` (when ``base`` ran), printed as one table."""
+    if base not in names:
+        return {}
+    versus = {name: versus_baseline(rows, name, base) for name in names if name != base}
+    figs = [f for v in versus.values() for f in v]
+    if figs:
+        print(f'\nagainst {base} (medians of the runs; load average '
+              f'{" ".join(f"{x:.2f}" for x in os.getloadavg())}):', flush=True)
+        print(bench.figure_table(figs, width=60), flush=True)
+    return versus
+
+
 def _print_row(r: dict) -> None:
     if 'error' in r:
         print(f"  {r['config']} #{r['run']}: FAILED ({r['error'][-300:]})", flush=True)
@@ -311,9 +381,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--runs', type=int, default=5, help='consecutive runs per configuration (default 5)')
     ap.add_argument('--duration', type=float, default=20.0, help='seconds per run (default 20)')
-    ap.add_argument('--configs', default='default,rt,composed,none',
-                    help='comma-separated configurations: default, rt, composed, none (the default '
-                         'without its CPU placement) or NAME=DEMO_FLAGS')
+    ap.add_argument('--configs', default=DEFAULT_CONFIGS,
+                    help=f'comma-separated configurations (default {DEFAULT_CONFIGS}): default, old '
+                         '(the loop '
+                         'before issue 25: every topic every tick, no Fast DDS profile), rt, composed, none '
+                         '(the default without its CPU placement), noprofile, fullrate, or NAME=DEMO_FLAGS')
+    ap.add_argument('--baseline', default='old',
+                    help='configuration the others are compared with, figure by figure (default old; '
+                         'with --interleave it runs under the same load)')
     ap.add_argument('--cold', choices=('none', 'setup', 'empty'), default='none',
                     help='before the first run: clear the numba cache and re-warm it as set-up does '
                          '(setup: a fresh clone), or leave it empty (empty)')
@@ -353,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{a['medians'].get('messages_per_tick')}", flush=True)
         if a['medians'].get('threads'):
             print(procstat.table(a['medians']['threads']), flush=True)
+    versus = print_versus(rows, [n for n, _ in configs], args.baseline)
     for name, a in per.items():
         print(f'{name}: {"PASS" if a["pass"] else "FAIL"}  ' + ', '.join(
             f'{k} {"ok" if t["pass"] else "MISSED"}' for k, t in a['targets'].items()), flush=True)
@@ -360,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
                   'cold_start': cold, 'with_live': args.with_live, 'configs': {n: f for n, f in configs},
                   'targets': {'on_time_fraction': TARGET_ON_TIME, 'objective_ratio_deviation': TARGET_RATIO,
                               'cpu_percent_per_process': TARGET_CPU, 'missing_default': 0},
-                  'assessment': per, 'runs': rows,
+                  'assessment': per, 'baseline': args.baseline, 'versus_baseline': versus,
+                  'interleaved': args.interleave, 'runs': rows,
                   'note': 'wall-clock figures depend on what else runs on the machine (see machine.loadavg); '
                           'CPU per tick and the latency breakdown are the per-tick costs'})
     return 0

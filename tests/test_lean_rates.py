@@ -172,3 +172,188 @@ def test_default_rate_bag_resims_exactly_scores_as_the_model_and_plots(tmp_path:
     row = json.loads(png.with_suffix('.json').read_text())[0]
     assert row['score']['objective'] == pytest.approx(model, rel=1e-12), row
     assert row['info']['references_from_commands'] == n + 1 - len(order['reference']), row['info']
+
+
+def _demo(tmp_path: Path, name: str, args: list[str], lifetime: float = 200) -> tuple[Path, dict]:
+    from rosutil import ROOT, start_python
+    out = tmp_path / name
+    proc = start_python([str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'demo', '--out', str(out), *args],
+                        lifetime=lifetime)
+    try:
+        assert proc.wait(lifetime - 10) == 0, proc.output()
+    finally:
+        proc.stop()
+    return out, json.loads((out / 'summary.json').read_text())
+
+
+def _bag_steps(bag: Path, dt_ns: int | None = None) -> dict[str, list[int]]:
+    """Per topic of an independent read (rosbags) of the bag: the steps of its messages in order, for
+    joint_states (no step field) the step of its header stamp (lockstep: stamp = k * dt)."""
+    from rosbags.highlevel import AnyReader
+    out: dict[str, list[int]] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            name = conn.topic.rsplit('/', 1)[-1]
+            m = reader.deserialize(raw, conn.msgtype)
+            if name == 'joint_states':
+                if dt_ns:
+                    ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                    assert ns % dt_ns == 0, ns
+                    out.setdefault(name, []).append(ns // dt_ns)
+                else:
+                    out.setdefault(name, []).append(-1)
+            elif hasattr(m, 'step'):
+                out.setdefault(name, []).append(int(m.step))
+    return out
+
+
+def _episode(steps: list[int]) -> list[int]:
+    from ehss_record.steps import last_episode
+    s = np.asarray(steps)
+    return s[last_episode(s):].tolist()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('ctrl_div,joint_div', [(3, 7), (1, 1)])
+def test_demo_bag_holds_each_topic_at_its_divider_and_the_loop_topics_at_full_rate(
+        tmp_path: Path, ctrl_div: int, joint_div: int) -> None:
+    """Real plant, controller and recorder processes (`tools/ehss demo --lockstep`) with the dividers set
+    from the command line: an independent read of the MCAP bag finds plant_state and valve_command at
+    every step, reference and controller_state at the steps k % publish_divider == 0, joint_states at the
+    steps k % joint_states_divider == 0 (1, 1: every topic every tick, the full-rate request), and the
+    recorder's own figures (stride, no gaps) agree."""
+    n = 300
+    out, summary = _demo(tmp_path, f'div_{ctrl_div}_{joint_div}', [
+        '--lockstep', '--duration', str(n * 1e-3), '--controller', 'smc',
+        '--controller-param', f'publish_divider:={ctrl_div}',
+        '--plant-param', f'joint_states_divider:={joint_div}'])
+    got = _bag_steps(out / 'bag', dt_ns=1_000_000)
+    for name in ('plant_state', 'valve_command', 'reference', 'controller_state'):
+        got[name] = _episode(got[name])
+    every = list(range(n + 1))
+    assert set(every) <= set(got['plant_state']) and set(every) <= set(got['valve_command'])
+    assert sorted(set(got['plant_state']) - set(every)) in ([], [n + 1]), got['plant_state'][-3:]
+    assert got['reference'] == list(range(0, n + 1, ctrl_div)), got['reference'][:12]
+    assert got['controller_state'] == list(range(0, n + 1, ctrl_div))
+    js = [k for k in got['joint_states'] if 0 <= k <= n]
+    assert js[-(n // joint_div + 1):] == list(range(0, n + 1, joint_div)), js[-12:]
+    rec = summary['recorder']
+    assert rec['step_gaps'] == 0, rec
+    strides = {t.rsplit('/', 1)[-1]: s.get('stride') for t, s in rec['topics'].items()}
+    assert strides['plant_state'] == 1 and strides['valve_command'] == 1, strides
+    assert strides['reference'] == ctrl_div and strides['controller_state'] == ctrl_div, strides
+    assert summary['score']['steps'] == n + 1
+
+
+@pytest.mark.ros
+def test_realtime_demo_bag_keeps_the_loop_at_full_rate_and_decimates_by_default(tmp_path: Path) -> None:
+    """The default realtime demo (separate processes, the lab's Fast DDS profile, default dividers): the
+    bag holds plant_state and valve_command at every tick the plant ran, reference / controller_state
+    on the 10-step stride, joint_states at a tenth of the plant states, and the recorder saw no gap."""
+    out, summary = _demo(tmp_path, 'rt', ['--duration', '2', '--controller', 'smc'])
+    got = _bag_steps(out / 'bag')
+    ps, cmd = _episode(got['plant_state']), _episode(got['valve_command'])
+    assert len(ps) >= 2000 and ps == list(range(ps[0], ps[0] + len(ps))), (len(ps), ps[:3])
+    # every command answers a recorded state (the state of the very last tick may end after the recorder)
+    assert set(cmd) <= set(ps) | {ps[-1] + 1} and len(cmd) >= len(ps) - 20, (len(cmd), len(ps))
+    ref = _episode(got['reference'])
+    assert ref and all(k % 10 == 0 for k in ref) and np.all(np.diff(ref) == 10), ref[:5]
+    assert abs(len(ref) - len(ps) / 10) <= 2, (len(ref), len(ps))
+    assert abs(len(got['joint_states']) / len(got['plant_state']) - 0.1) < 0.01
+    assert summary['recorder']['step_gaps'] == 0, summary['recorder']
+    threads = summary['threads']
+    assert {'plant', 'controller', 'recorder'} <= set(threads), threads.keys()
+    for proc in ('plant', 'controller', 'recorder'):
+        tot = threads[proc]['total']
+        assert tot['cpu_us_per_tick'] > 0 and tot['wakeups_per_tick'] > 0, (proc, tot)
+
+
+@pytest.mark.ros
+def test_dividers_are_declared_with_descriptors_validated_and_settable_at_run_time(ros_context) -> None:
+    """The controller process, driven by this test as a lockstep plant: publish_divider and the plant's
+    joint_states_divider carry their range in the descriptor; 0, a negative and a double are refused
+    with a reason (the old value kept: reference still every 10th step); 4 is accepted and reference and
+    controller_state follow it from the next step on, while valve_command answers every step."""
+    import rclpy
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+    from rclpy.parameter import Parameter
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from ehss_msgs.msg import ControllerState, PlantState, Reference, ValveCommand
+    from ehss_plant.plant_node import PlantNode
+    from rosutil import call_service, param_msg, spin_until, start_executable, wait_for_match
+
+    context, executor = ros_context
+    proc = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'use_sim_time:=true'],
+                            lifetime=150.0)
+    try:
+        node = rclpy.create_node('test_divider_plant', namespace='/ehss', context=context)
+        executor.add_node(node)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        pub = node.create_publisher(PlantState, 'plant_state', qos)
+        cmds: dict[int, ValveCommand] = {}
+        refs: list[int] = []
+        cstates: list[int] = []
+        subs = [node.create_subscription(ValveCommand, 'valve_command',
+                                         lambda m: cmds.__setitem__(m.step, m), qos),
+                node.create_subscription(Reference, 'reference', lambda m: refs.append(m.step), qos),
+                node.create_subscription(ControllerState, 'controller_state',
+                                         lambda m: cstates.append(m.step), qos)]
+        set_cli = node.create_client(SetParameters, 'ehss_controller/set_parameters')
+        desc_cli = node.create_client(DescribeParameters, 'ehss_controller/describe_parameters')
+        for e in (pub, *subs):
+            assert wait_for_match(executor, e, 30.0), proc.output()
+
+        def step(k: int) -> None:
+            msg = PlantState(step=k, time=k * 1e-3, position=0.0)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
+            for _ in range(30):
+                pub.publish(msg)
+                if spin_until(executor, lambda: k in cmds, 2.0):
+                    return
+            raise AssertionError(f'no command for step {k}\n{proc.output()}')
+
+        req = DescribeParameters.Request(names=['publish_divider'])
+        d = call_service(executor, desc_cli, req).descriptors[0]
+        assert d.integer_range and (d.integer_range[0].from_value, d.integer_range[0].to_value) == (1, 100000)
+        assert 'reference' in d.description and 'controller_state' in d.description
+        for k in range(0, 40):
+            step(k)
+        for bad in (0, -3, 2.5):
+            res = call_service(executor, set_cli, SetParameters.Request(
+                parameters=[param_msg('publish_divider', bad)])).results[0]
+            assert not res.successful and res.reason, (bad, res)
+        for k in range(40, 80):
+            step(k)
+        res = call_service(executor, set_cli, SetParameters.Request(
+            parameters=[param_msg('publish_divider', 4)])).results[0]
+        assert res.successful, res.reason
+        for k in range(80, 121):
+            step(k)
+        assert spin_until(executor, lambda: 120 in refs and 120 in cstates, 5.0), (refs[-3:], cstates[-3:])
+        assert sorted(cmds) == list(range(121))
+        expect = list(range(0, 80, 10)) + list(range(80, 121, 4))
+        assert refs == expect and cstates == expect, (refs, cstates)
+        # the command carries r (0.2 m step) and the saturated flag at every step, decimated or not
+        from ehss_controller.reference import ReferenceSpec, evaluate
+        r = evaluate(ReferenceSpec.parse('step:0.2'), np.arange(121) * 1e-3)[0]   # the default reference
+        assert [cmds[k].reference for k in range(121)] == pytest.approx(list(r), abs=1e-15)
+        assert all(isinstance(cmds[k].saturated, bool) for k in range(121))
+    finally:
+        rc = proc.stop()
+    assert rc in (0, -2, 130), proc.output()
+
+    plant = PlantNode(context=context, parameter_overrides=[Parameter('mode', value='lockstep')])
+    try:
+        d = plant.describe_parameter('joint_states_divider')
+        assert d.integer_range and d.integer_range[0].from_value == 1
+        for bad in (0, -1):
+            r = plant.set_parameters([Parameter('joint_states_divider', value=bad)])[0]
+            assert not r.successful and r.reason
+        assert plant.get_parameter('joint_states_divider').value == 10
+        assert plant.set_parameters([Parameter('joint_states_divider', value=1)])[0].successful
+        assert plant.joint_states_due(7) and plant.joint_states_due(8)
+        assert plant.set_parameters([Parameter('joint_states_divider', value=5)])[0].successful
+        assert plant.joint_states_due(10) and not plant.joint_states_due(12)
+    finally:
+        plant.destroy_node()
