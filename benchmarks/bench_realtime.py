@@ -11,11 +11,12 @@ Configurations (``--configs``, default ``default,old,rt,composed``):
 - ``none``: ``tools/ehss demo --placement none`` (the default without its CPU placement -- plant and
   controller on one CPU, the recorder on the other -- and the kernel deciding: what the placement buys).
 - ``old``: the loop before issue 25 (``EHSS_FASTDDS_PROFILE=none``, ``joint_states_divider:=1``,
-  ``publish_divider:=1``: every topic every tick over Fast DDS's default transports), the same-run
+  ``publish_divider:=1``, reliable subscriptions in plant, controller and recorder: every topic every
+  tick over Fast DDS's default transports), the same-run
   baseline (``--baseline``) every other configuration is compared with, figure by figure: on-time
   fraction, late + missing, messages per tick, and per process CPU %, CPU us per tick and wake-ups per tick.
-- ``noprofile`` / ``fullrate``: one lever at a time (the decimated topics without the Fast DDS profile; the
-  profile with every topic every tick).
+- ``noprofile`` / ``fullrate`` / ``reliablesubs``: one lever at a time (the defaults without the Fast DDS
+  profile; with every topic every tick; with reliable subscriptions).
 - any ``NAME=FLAGS`` adds a configuration with those demo flags, e.g. ``split=--placement split``.
 
 Per run (from the demo's summary.json): on-time fraction, late, missing, ticks (on time + late + missing =
@@ -59,11 +60,20 @@ from ehss_lab import bench, runtime  # noqa: E402
 
 #: the loop before issue 25 (every topic every tick, Fast DDS's default transports): the same-run baseline
 OLD_FLAGS = ['EHSS_FASTDDS_PROFILE=none', '--plant-param', 'joint_states_divider:=1',
-             '--controller-param', 'publish_divider:=1']
+             '--controller-param', 'publish_divider:=1',
+             '--plant-param', 'qos_subscription_reliability:=reliable',
+             '--controller-param', 'qos_subscription_reliability:=reliable',
+             '--recorder-param', 'reliability:=match']
+#: the same as the defaults but with reliable subscriptions (plant, controller, recorder): one lever alone
+RELIABLE_SUBS = ['--plant-param', 'qos_subscription_reliability:=reliable',
+                 '--controller-param', 'qos_subscription_reliability:=reliable',
+                 '--recorder-param', 'reliability:=match']
 CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none'],
            'old': OLD_FLAGS,
-           # one lever at a time: the decimated topics without the profile, the profile at full rate
+           # one lever at a time: the decimated topics without the profile, the profile at full rate,
+           # reliable subscriptions
            'noprofile': ['EHSS_FASTDDS_PROFILE=none'],
+           'reliablesubs': RELIABLE_SUBS,
            'fullrate': ['--plant-param', 'joint_states_divider:=1',
                         '--controller-param', 'publish_divider:=1']}
 DEFAULT_CONFIGS = 'default,old,rt,composed'

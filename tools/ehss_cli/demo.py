@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='extra plant parameter (ROS syntax), repeatable')
     parser.add_argument('--controller-param', action='append', default=[], metavar='NAME:=VALUE',
                         help='extra controller parameter (ROS syntax), repeatable')
+    parser.add_argument('--recorder-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='extra recorder parameter (ROS syntax), repeatable (realtime runs default to '
+                             'reliability:=best_effort)')
     parser.add_argument('--out', type=Path, default=None,
                         help='output folder (default runs/demo_<mode>_<UTC time>)')
     parser.add_argument('--compare', nargs='+', default=[], metavar='LAW',

@@ -10,9 +10,18 @@ writer history costs the writers on every send (perf: Fast DDS history searches 
 demo's setting until 2026-12-22) the realtime plant's period error p99 was 0.4-0.8 ms and 0.7-1.1 % of
 the answers late or missing, at 16-256 0.04-0.2 ms and 0.1-0.3 % (interleaved runs; docs/plant.md,
 "Writer history depth"). ``DEFAULT_DEPTH`` = 256 (0.26 s at
-1 kHz). ``QOS_SPECS`` are the two start-up parameters the plant and controller nodes declare to set
-it. ``latched_qos`` is for state that a late joiner must still get (the nodes' ``ready`` reports):
-reliable, transient local, keep-last 1 per writer.
+1 kHz). ``QOS_SPECS`` are the start-up parameters the plant and controller nodes declare to set
+it, and ``qos_subscription_reliability``: the reliability of their own subscriptions to those topics
+(``lab_sub_qos_from``). Its default is best effort: a best-effort reader matches a reliable or a
+best-effort writer, and a reliable writer with no reliable reader sends no heartbeats, gets no
+acknowledgements and arms no per-reader timer (Fast DDS restarts a NACK-suppression timer on its event
+thread for every sample and every reliable remote reader: one wake-up per sample and reader, measured
+with gdb on the controller, docs/plant.md "Fewer wake-ups per tick"); over shared memory a sample is
+lost only when the reader's port queue overflows (the lab's Fast DDS profile holds 2048), which the
+recorder's step gaps and the plant's missing answers count. The writers stay reliable, so an external
+reliable subscriber (``ros2 topic echo``, a user's controller) still matches and is served reliably.
+``latched_qos`` is for state that a late joiner must still get (the nodes' ``ready`` reports): reliable,
+transient local, keep-last 1 per writer.
 """
 from __future__ import annotations
 
@@ -26,6 +35,10 @@ RELIABILITIES = ('reliable', 'best_effort')
 QOS_SPECS: tuple[Spec, ...] = (
     Spec('qos_reliability', 'reliable', 'QoS reliability of the per-tick lab topics', choices=RELIABILITIES,
          read_only=True),
+    Spec('qos_subscription_reliability', 'best_effort', "QoS reliability of this node's subscription to the "
+         'per-tick lab topic it answers (best_effort: matches reliable and best-effort publishers and spares '
+         'them per-sample acknowledgements and timer wake-ups; a loss is counted: missing answers, lockstep '
+         'republish)', choices=RELIABILITIES, read_only=True),
     Spec('qos_depth', DEFAULT_DEPTH, 'QoS history depth of the per-tick lab topics (256 = 0.26 s at 1 kHz: '
          'a reliable writer keeps that many samples a subscriber has not acknowledged; deeper costs the '
          'realtime loop time on every send)', lo=1, hi=10000, read_only=True),
@@ -42,8 +55,14 @@ def lab_qos(reliability: str = 'reliable', depth: int = DEFAULT_DEPTH) -> QoSPro
 
 
 def lab_qos_from(values: dict) -> QoSProfile:
-    """``lab_qos`` from a node's declared ``qos_reliability`` / ``qos_depth`` values."""
+    """``lab_qos`` from a node's declared ``qos_reliability`` / ``qos_depth`` values (its publishers)."""
     return lab_qos(str(values['qos_reliability']), int(values['qos_depth']))
+
+
+def lab_sub_qos_from(values: dict) -> QoSProfile:
+    """``lab_qos`` of a node's subscriptions to the per-tick topics: ``qos_subscription_reliability``,
+    ``qos_depth``."""
+    return lab_qos(str(values['qos_subscription_reliability']), int(values['qos_depth']))
 
 
 #: reader depth for a latched topic several nodes write (``<ns>/ready``): keep-last applies across writers

@@ -15,6 +15,7 @@
     rt_timer_slack_ns: 0  # thread timer slack (0 = leave the default) [ns] (in [0, 10000000]; start-up only (read-only while running))
     rt_cpu: -1  # pin the process to this CPU (-1 = no pinning) (in [-1, 1023]; start-up only (read-only while running))
     qos_reliability: 'reliable'  # QoS reliability of the per-tick lab topics (one of: reliable, best_effort; start-up only (read-only while running))
+    qos_subscription_reliability: 'best_effort'  # QoS reliability of this node's subscription to the per-tick lab topic it answers (best_effort: matches reliable and best-effort publishers and spares them per-sample acknowledgements and timer wake-ups; a loss is counted: missing answers, lockstep republish) (one of: reliable, best_effort; start-up only (read-only while running))
     qos_depth: 256  # QoS history depth of the per-tick lab topics (256 = 0.26 s at 1 kHz: a reliable writer keeps that many samples a subscriber has not acknowledged; deeper costs the realtime loop time on every send) (in [1, 10000]; start-up only (read-only while running))
     backstepping:
       lambda: 3.5  # design parameter lambda of the paper's surface h = alpha4 e1 + alpha5 e2 + alpha6 e3, alpha4..6 = 3/2+lambda, 1+1/lambda^3+1/(2 lambda), 1/lambda^4 (eq. 3.6); the fast pole ~ -lambda^4 must stay well inside the control rate (lambda <= ~4.5 at 1 kHz with delay) (in [0.5, 200])

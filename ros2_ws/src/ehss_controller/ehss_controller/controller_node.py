@@ -39,7 +39,7 @@ from ehss_common import wire
 from ehss_common.graph import PublisherWatch
 from ehss_common.node_main import run_node
 from ehss_common.parameters import declare, watch
-from ehss_common.qos import lab_qos_from, latched_qos
+from ehss_common.qos import lab_qos_from, lab_sub_qos_from, latched_qos
 from ehss_common.rcl import RawPublisher, WaitSet
 from ehss_common.realtime import JitLedger, apply_settings, freeze_heap
 from ehss_common.stats import Ring
@@ -102,7 +102,7 @@ class ControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_jumps = self._diag_held = 0
         self.sub_state = None if composed else self.create_subscription(
-            PlantState, 'plant_state', self._on_state_bytes, qos, raw=True)
+            PlantState, 'plant_state', self._on_state_bytes, lab_sub_qos_from(cfg), raw=True)
         self.srv_reset = self.create_service(Trigger, 'ehss_controller/reset', self._on_reset)
         self._raw: dict[str, RawPublisher] = {}
         self.jit = JitLedger(_law_modules())

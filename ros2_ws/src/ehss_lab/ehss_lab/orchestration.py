@@ -31,6 +31,7 @@ class EpisodeOptions:
     disturbance: float = 0.1
     plant_param: list[str] = field(default_factory=list)
     controller_param: list[str] = field(default_factory=list)
+    recorder_param: list[str] = field(default_factory=list)
     timeout: float | None = None
     rt: bool = False                 # real-time settings for plant and controller (see realtime_args)
     composed: bool = False           # plant and controller in one process (ehss_controller rig)
@@ -322,8 +323,13 @@ def start_rig(args, controller: str, mode: str, bag: Path, logs: Path, env: dict
     rt = realtime and bool(getattr(args, 'rt', False))
     procs: list[ManagedProcess] = []
     try:
+        # realtime: best-effort subscriptions (the writers keep no acknowledgement state for the recorder:
+        # one wake-up per sample less in plant and controller); lockstep: the publishers' reliability
+        rec_args = [a for p in getattr(args, 'recorder_param', []) for a in ('-p', p)]
+        rec_args = ['-p', f'output:={bag}', '-p', 'chunk_interval:=0.5',
+                    *(['-p', 'reliability:=best_effort'] if realtime else []), *rec_args]
         procs.append(ManagedProcess(pinned(cpu_rec, [executable('ehss_record', 'recorder'), '--ros-args',
-                                                      '-p', f'output:={bag}', '-p', 'chunk_interval:=0.5']),
+                                                      *rec_args]),
                                     env, logs / 'recorder.log', name='recorder'))
         if realtime:   # the recorder yields to plant and controller (no privilege needed)
             lower_priority(procs[0])

@@ -40,7 +40,7 @@ from ehss_common import wire
 from ehss_common.graph import PublisherWatch
 from ehss_common.node_main import run_node
 from ehss_common.parameters import declare, watch
-from ehss_common.qos import lab_qos_from, latched_qos
+from ehss_common.qos import lab_qos_from, lab_sub_qos_from, latched_qos
 from ehss_common.rcl import RawPublisher, WaitSet
 from ehss_common.realtime import JitLedger, apply_settings, freeze_heap, sleep_until
 from ehss_common.stats import Ring
@@ -82,7 +82,7 @@ class PlantNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_ready = self.create_publisher(DiagnosticStatus, 'ready', latched_qos())
         self.sub_cmd = None if composed else self.create_subscription(
-            ValveCommand, 'valve_command', self._on_command_bytes, qos, raw=True)
+            ValveCommand, 'valve_command', self._on_command_bytes, lab_sub_qos_from(cfg), raw=True)
         self._subs = [] if composed else [self.sub_cmd]
         self.create_service(ResetPlant, 'ehss_plant/reset', self._srv_reset)
         self.create_service(StepPlant, 'ehss_plant/step', self._srv_step)

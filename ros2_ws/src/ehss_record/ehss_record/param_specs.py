@@ -52,6 +52,12 @@ RECORDER = ParamTable([
     Spec('queue_depth', 10000, 'subscription queue depth (keep-last): how many messages per topic may wait '
          'between two wake-ups or while the recorder is starved of CPU (10 s at 1 kHz)', 'messages', 1,
          1_000_000, read_only=True),
+    Spec('reliability', 'match', "subscriptions' QoS reliability: match = the publishers' (best effort if "
+         'any publisher is, else reliable: a reliable writer re-sends what a starved recorder missed, e.g. '
+         'in a lockstep burst); best_effort = always (a reliable writer then keeps no acknowledgement state '
+         'and arms no per-sample timer for the recorder: the realtime demo uses it; losses show as step '
+         'gaps)',
+         choices=('match', 'best_effort'), read_only=True),
     Spec('executor', 'drain', 'drain: wake every drain_period and take every queued message (least CPU); '
          'events: rclpy EventsExecutor, a wake-up per message; single: SingleThreadedExecutor',
          choices=LOOPS, read_only=True),

@@ -104,12 +104,15 @@ class BagRecorder:
                  chunk_size: int = 1 << 20, overwrite: bool = False, queue_depth: int = 10000,
                  use_node_clock: bool = False, custom_data: dict[str, str] | None = None,
                  plant_node: str | None = 'ehss_plant', snapshot_period: float = 5.0,
-                 expect: list[str] | None = None, callback_group: Any = None) -> None:
+                 expect: list[str] | None = None, callback_group: Any = None,
+                 reliability: str = 'match') -> None:
         self.node = node
         #: the subscriptions' callback group (None: the node's default, run by its executor)
         self.callback_group = callback_group
         self.all_topics = all_topics
         self.queue_depth = int(queue_depth)
+        #: 'match' (the publishers' reliability) or 'best_effort' (always)
+        self.reliability = reliability
         self.use_node_clock = use_node_clock
         self.writer = BagWriter(output, {}, compression=compression, chunk_interval=chunk_interval,
                                 chunk_size=chunk_size, overwrite=overwrite, custom_data=custom_data)
@@ -216,7 +219,8 @@ class BagRecorder:
         from rclpy.qos import DurabilityPolicy
 
         offered = [QosSpec.from_rclpy(p.qos_profile) for p in pubs]
-        best_effort = any(q.reliability == 'best_effort' for q in offered)
+        best_effort = (self.reliability == 'best_effort'
+                       or any(q.reliability == 'best_effort' for q in offered))
         qos = lab_qos('best_effort' if best_effort else 'reliable', self.queue_depth)
         if all(q.durability == 'transient_local' for q in offered):
             qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
@@ -415,6 +419,7 @@ class RecorderNode(Node):
                 self, p['output'], p['topics'], all_topics=p['all_topics'], compression=p['compression'],
                 chunk_interval=p['chunk_interval'], chunk_size=p['chunk_size'], overwrite=p['overwrite'],
                 queue_depth=p['queue_depth'], plant_node=p['plant_node'] or None,
+                reliability=p['reliability'],
                 use_node_clock=self.get_parameter('use_sim_time').value, expect=p['expect'],
                 callback_group=_TakenByTheLoop() if p['executor'] == 'drain' else None)
         except BagError as exc:  # e.g. an output folder that cannot be created: bad start-up input
