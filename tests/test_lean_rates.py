@@ -357,3 +357,44 @@ def test_dividers_are_declared_with_descriptors_validated_and_settable_at_run_ti
         assert plant.joint_states_due(10) and not plant.joint_states_due(12)
     finally:
         plant.destroy_node()
+
+
+def _shm_segments(pid: int) -> dict[str, int]:
+    """Fast DDS shared-memory segments a process maps (``/proc/PID/maps``): name -> mapped bytes (the
+    participant segments, not the per-port queues)."""
+    seg: dict[str, int] = {}
+    for line in Path(f'/proc/{pid}/maps').read_text().splitlines():
+        name = line.split()[-1]
+        if '/dev/shm/fastdds_' in name and '_port' not in name:
+            a, b = (int(x, 16) for x in line.split()[0].split('-'))
+            seg[name] = seg.get(name, 0) + b - a
+    return seg
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('choice', ['default', 'none'])
+def test_lab_processes_run_on_the_shipped_fast_dds_profile(choice: str) -> None:
+    """A node started the lab's way (ehss_lab.runtime) reads the shipped profile: Fast DDS maps its
+    shared-memory segment at the profile's segment_size (2 MiB, 4 x the default); with
+    EHSS_FASTDDS_PROFILE=none it gets Fast DDS's default (512 KiB) and no profile variable."""
+    from ehss_lab import runtime
+    from rosutil import start_executable
+    proc = start_executable('ehss_controller', 'controller', env={'EHSS_FASTDDS_PROFILE': choice},
+                            lifetime=60)
+    try:
+        deadline = time.monotonic() + 30
+        seg: dict[str, int] = {}
+        while time.monotonic() < deadline and not seg:
+            time.sleep(0.5)
+            seg = _shm_segments(proc.pid)
+        env = dict(kv.split('=', 1) for kv in Path(f'/proc/{proc.pid}/environ').read_text().split('\0')
+                   if '=' in kv)
+    finally:
+        proc.stop()
+    assert seg, proc.output()
+    if choice == 'default':
+        assert env[runtime.FASTDDS_PROFILE_VAR] == str(runtime.default_fastdds_profile())
+        assert max(seg.values()) >= 2 * 1024 * 1024, seg
+    else:
+        assert runtime.FASTDDS_PROFILE_VAR not in env
+        assert max(seg.values()) < 1024 * 1024, seg

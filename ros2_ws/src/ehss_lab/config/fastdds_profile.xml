@@ -13,10 +13,16 @@
 <dds xmlns="http://www.eprosima.com">
   <profiles>
     <transport_descriptors>
-      <!-- user data between the lab's processes on this host: shared memory only -->
+      <!-- user data between the lab's processes on this host: shared memory. The segment (where this
+           process's outgoing samples wait until every reader took them) and each reader's port queue are
+           4 x Fast DDS's defaults (512 KiB, 512 descriptors): with best-effort readers (the lab's
+           subscriptions) a sample is lost only when a reader's queue is full, so a reader may now be
+           off the CPU ~2048 samples long (~0.9 s for the recorder at 2.3 messages a tick) -->
       <transport_descriptor>
         <transport_id>ehss_shm</transport_id>
         <type>SHM</type>
+        <segment_size>2097152</segment_size>
+        <port_queue_capacity>2048</port_queue_capacity>
       </transport_descriptor>
       <!-- discovery (and peers on no shared memory) over UDPv4; ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
            keeps it on 127.0.0.1 -->

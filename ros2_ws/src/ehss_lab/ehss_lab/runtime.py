@@ -68,12 +68,16 @@ def apply_containment(env: MutableMapping[str, str] | None = None) -> MutableMap
     process's environment, before rclpy starts). A bad ``EHSS_FASTDDS_PROFILE`` raises ValueError."""
     env = os.environ if env is None else env
     env.update(CONTAINMENT_ENV)
+    _set_profile(env)
+    return env
+
+
+def _set_profile(env: MutableMapping[str, str]) -> None:
     profile = fastdds_profile(env)
     if profile is None:
         env.pop(FASTDDS_PROFILE_VAR, None)
     else:
         env[FASTDDS_PROFILE_VAR] = str(profile)
-    return env
 
 
 def default_fastdds_profile() -> Path:
@@ -118,6 +122,8 @@ def ros_env(extra: dict[str, str] | None = None, *, log_dir: Path | str | None =
         env['ROS_LOG_DIR'] = str(log_dir)
     if extra:
         env.update(extra)
+        if PROFILE_CHOICE_VAR in extra:   # a profile choice for this child: resolve it again
+            _set_profile(env)
     return env
 
 

@@ -179,3 +179,21 @@ def test_installed_executables_and_the_machine_description() -> None:
     assert m['python'] == '.'.join(map(str, sys.version_info[:3]))
     assert m['loadavg_at_start'] == [1.0, 2.0, 3.0] and len(m['loadavg_at_end']) == 3
     assert m['cpu'] and {'node', 'platform', 'rmw', 'ros_domain_id', 'numba', 'scipy', 'rclpy'} <= set(m)
+
+
+def test_fast_dds_profile_is_pinned_and_can_be_chosen(tmp_path: Path) -> None:
+    shipped = runtime.default_fastdds_profile()
+    assert shipped.is_file() and shipped.name == runtime.PROFILE_NAME
+    env = runtime.apply_containment({runtime.FASTDDS_PROFILE_VAR: '/somewhere/else.xml'})
+    assert env[runtime.FASTDDS_PROFILE_VAR] == str(shipped)          # pinned over a stray variable
+    env = runtime.apply_containment({runtime.PROFILE_CHOICE_VAR: 'none', runtime.FASTDDS_PROFILE_VAR: 'x'})
+    assert runtime.FASTDDS_PROFILE_VAR not in env                    # none: Fast DDS's defaults
+    mine = tmp_path / 'mine.xml'
+    mine.write_text('<dds/>')
+    env = runtime.apply_containment({runtime.PROFILE_CHOICE_VAR: str(mine)})
+    assert env[runtime.FASTDDS_PROFILE_VAR] == str(mine.resolve())
+    with pytest.raises(ValueError, match='not a file'):
+        runtime.apply_containment({runtime.PROFILE_CHOICE_VAR: str(tmp_path / 'missing.xml')})
+    child = runtime.ros_env({runtime.PROFILE_CHOICE_VAR: 'none'}, base={})
+    assert runtime.FASTDDS_PROFILE_VAR not in child                  # a per-child choice wins
+    assert any(runtime.FASTDDS_PROFILE_VAR in line for line in runtime.env_script_lines(tmp_path))
