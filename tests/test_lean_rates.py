@@ -398,3 +398,40 @@ def test_lab_processes_run_on_the_shipped_fast_dds_profile(choice: str) -> None:
     else:
         assert runtime.FASTDDS_PROFILE_VAR not in env
         assert max(seg.values()) < 1024 * 1024, seg
+
+
+def test_bench_realtime_compares_every_configuration_with_the_old_loop_of_the_same_run() -> None:
+    """benchmarks/bench_realtime.py: the built-in `old` configuration is the loop before issue 25 (full
+    rates, reliable subscriptions, no profile), a NAME=FLAGS spec cannot shadow a built-in name, and the
+    comparison takes medians of each configuration's own runs against the baseline's."""
+    import importlib.util
+
+    from rosutil import ROOT
+    spec = importlib.util.spec_from_file_location('bench_realtime', ROOT / 'benchmarks' / 'bench_realtime.py')
+    br = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(br)
+    name, flags = br._config_flags('old')
+    assert name == 'old' and flags[0] == 'EHSS_FASTDDS_PROFILE=none'
+    for want in ('joint_states_divider:=1', 'publish_divider:=1', 'qos_subscription_reliability:=reliable',
+                 'reliability:=match'):
+        assert want in flags, want
+    assert br._config_flags('x=--rt') == ('x', ['--rt'])
+    with pytest.raises(SystemExit):
+        br._config_flags('old=--rt')
+
+    def row(cfg: str, on: float, cpu: float, wakes: float) -> dict:
+        return {'config': cfg, 'on_time_fraction': on, 'late': 1, 'missing': 0,
+                'messages_per_tick': {'total': 2.3 if cfg == 'default' else 5.0},
+                'cpu_percent': {'plant': cpu}, 'threads': {'plant': {'total': {
+                    'cpu_us_per_tick': cpu * 10, 'wakeups_per_tick': wakes}}}}
+    rows = [row('default', 0.999, 12.0, 1.0), row('old', 0.99, 30.0, 4.0),
+            row('default', 0.998, 14.0, 1.2), row('old', 0.98, 26.0, 4.4), row('default', 0.5, 99, 9)]
+    rows[-1]['error'] = 'failed'     # a failed run is left out
+    figs = {f['figure']: f for f in br.versus_baseline(rows, 'default', 'old')}
+    on = figs['default: on-time fraction']
+    assert on['value'] == pytest.approx(0.9985) and on['baseline_value'] == pytest.approx(0.985)
+    cpu = figs['default: plant CPU']
+    assert cpu['value'] == 13.0 and cpu['baseline_value'] == 28.0 and cpu['pass'] is True
+    w = figs['default: plant wakeups per tick']
+    assert w['ratio'] == pytest.approx(1.1 / 4.2)
+    assert figs['default: messages per tick (recorder)']['ratio'] == pytest.approx(2.3 / 5.0)
