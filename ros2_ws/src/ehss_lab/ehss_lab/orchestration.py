@@ -109,7 +109,7 @@ class Orchestrator:
 
         self.ns = namespace
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(args=[], context=self.context)  # not sys.argv (a NAME:=VALUE flag is no remap)
         self.node = Node(node_name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
