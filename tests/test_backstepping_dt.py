@@ -245,7 +245,8 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
 
     context, executor = ros_context
     proc = start_executable('ehss_controller', 'controller',
-                            ['--ros-args', '--params-file', str(CONFIG), '-p', 'use_sim_time:=true'],
+                            ['--ros-args', '--params-file', str(CONFIG), '-p', 'use_sim_time:=true',
+                             '-p', 'publish_divider:=1'],   # controller_state of every step
                             lifetime=120.0)
     try:
         node = rclpy.create_node('test_bsdt_plant', namespace='/ehss', context=context)

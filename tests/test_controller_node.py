@@ -60,7 +60,8 @@ def test_controller_node_lockstep_tracks_swaps_bumplessly_and_refuses_bad_gains(
     shipped = INSTALL / 'ehss_controller' / 'share' / 'ehss_controller' / 'config' / 'controller.yaml'
     proc = start_executable('ehss_controller', 'controller',
                             ['--ros-args', '--params-file', str(shipped), '--params-file', str(user_yaml),
-                             '-p', 'use_sim_time:=true'], lifetime=150.0)
+                             '-p', 'use_sim_time:=true', '-p', 'publish_divider:=1'],   # every step's state
+                            lifetime=150.0)
     try:
         node = rclpy.create_node('test_lockstep_plant', namespace='/ehss', context=context)
         executor.add_node(node)
@@ -203,8 +204,9 @@ def test_real_plant_and_controller_nodes_in_lockstep(ros_context):
         '-p', f'max_steps:={n1}', '-p', 'publish_joint_states:=false', '-p', 'paused:=true',
         '-p', 'qos_depth:=5000'], lifetime=150.0)
     # deep writer queues: the observer (an executor in this test process) is slower than the exchange
-    ctrl_proc = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'use_sim_time:=true',
-                                                                   '-p', 'qos_depth:=5000'], lifetime=150.0)
+    ctrl_proc = start_executable('ehss_controller', 'controller', [
+        '--ros-args', '-p', 'use_sim_time:=true', '-p', 'qos_depth:=5000', '-p', 'publish_divider:=1'],
+        lifetime=150.0)
     try:
         node = rclpy.create_node('test_observer', namespace='/ehss', context=context)
         executor.add_node(node)

@@ -148,8 +148,11 @@ def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp
     ps, vc = f'{NS}/plant_state', f'{NS}/valve_command'
     # the tuner's own bags: the four lab topics of steps 0..N, log time = plant time
     (ta_raw, ta), (tb_raw, tb), (_, tc) = (_read(tmp_path / f'tuner_{n}') for n in 'abc')
-    lab4 = [ps, vc, f'{NS}/reference', f'{NS}/controller_state']
-    assert {t: len(v) for t, v in ta.items()} == {t: N_STEPS + 1 for t in lab4}
+    # plant_state and valve_command every step; reference and controller_state every publish_divider-th
+    # (the controller's default 10)
+    every = {ps: N_STEPS + 1, vc: N_STEPS + 1, f'{NS}/reference': N_STEPS // 10 + 1,
+             f'{NS}/controller_state': N_STEPS // 10 + 1}
+    assert {t: len(v) for t, v in ta.items()} == every
     assert ta == tb  # every field of every message
     for topic in (ps, vc):
         assert [t for t, _ in ta_raw[topic]] == [t for t, _ in tb_raw[topic]]  # log times
@@ -165,7 +168,8 @@ def test_same_seeded_lockstep_episode_gives_identical_bags(rig, ros_context, tmp
     assert set(ra) == set(LAB) == set(rb)
     ra, rb, rc = ({t: _episode_part(v) for t, v in r.items()} for r in (ra, rb, rc))
     for topic in LAB:  # every publisher has qos_depth 2000: complete, equal message for message
-        assert len(ra[topic]) >= N_STEPS and ra[topic] == rb[topic], (
+        n = N_STEPS if topic in (ps, vc) else N_STEPS // 10      # joint_states too: every 10th step
+        assert len(ra[topic]) >= n and ra[topic] == rb[topic], (
             topic, len(ra[topic]), len(rb[topic]), runs['a']['recorder'], runs['b']['recorder'])
     assert [m['step'] for m in ra[ps]] == list(range(N_STEPS + 1))
     assert ra[ps] == ta[ps]  # the very states the tuner saw

@@ -86,7 +86,10 @@ def test_public_fields_exist_with_their_types():
     from ehss_msgs.msg import PlantState, ValveCommand
 
     vc = ValveCommand.get_fields_and_field_types()
-    assert vc == {'header': 'std_msgs/Header', 'step': 'uint64', 'current': 'double'}
+    # the public fields (DESIGN.md: add freely, rename none) and what the command carries for the score
+    assert list(vc)[:3] == ['header', 'step', 'current']
+    assert vc == {'header': 'std_msgs/Header', 'step': 'uint64', 'current': 'double', 'reference': 'double',
+                  'saturated': 'boolean'}
     ps = PlantState.get_fields_and_field_types()
     for name, typ in {'header': 'std_msgs/Header', 'step': 'uint64', 'position': 'double',
                       'velocity': 'double', 'load_pressure': 'double', 'current': 'double'}.items():
