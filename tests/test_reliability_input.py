@@ -162,7 +162,8 @@ def test_controller_holds_on_non_finite_measurements(ros_context) -> None:
 
     from ehss_msgs.msg import ControllerState, PlantState, ValveCommand
     context, executor = ros_context
-    ctl = start_executable('ehss_controller', 'controller', ['--ros-args', '-r', '__ns:=/rel3'], lifetime=90)
+    ctl = start_executable('ehss_controller', 'controller', ['--ros-args', '-r', '__ns:=/rel3',
+                                                             '-p', 'publish_divider:=1'], lifetime=90)
     try:
         node = Node('test_rel_nan', namespace='/rel3', context=context)
         executor.add_node(node)

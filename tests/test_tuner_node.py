@@ -96,8 +96,9 @@ def test_run_episode_model_equals_hil_and_records_a_bag(rig, ros_context, tmp_pa
     counts: dict[str, int] = {}
     for msg in BagReader(bag).messages():
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
-    lab = ('plant_state', 'valve_command', 'reference', 'controller_state')
-    assert counts == {f'{NS}/{t}': 501 for t in lab}
+    # every step: plant_state, valve_command; every 10th (the controller's publish_divider): the others
+    assert counts == {f'{NS}/plant_state': 501, f'{NS}/valve_command': 501, f'{NS}/reference': 51,
+                      f'{NS}/controller_state': 51}
     # the bag is a complete record of the episode: its score is the HIL objective, and it re-simulates
     # exactly from the plant parameters (and the episode's seed) stored in its metadata
     from ehss_record.resim import resimulate
@@ -153,8 +154,8 @@ def test_in_process_rig_gives_the_dds_rig_episode_and_tune_bit_for_bit(rig, ros_
             steps = sorted(reader.deserialize(raw, c.msgtype).step for c, _, raw in reader.messages()
                            if c.topic.endswith('/plant_state'))
         ns = f'{NS}/ehss_tuner_in_process'
-        assert counts == {f'{ns}/{t}': 401 for t in ('plant_state', 'valve_command', 'reference',
-                                                     'controller_state')}
+        assert counts == {f'{ns}/plant_state': 401, f'{ns}/valve_command': 401, f'{ns}/reference': 41,
+                          f'{ns}/controller_state': 41}
         assert steps == list(range(401))
         st_i, res_i, fb = _tune(executor, action, Tune.Goal(evaluator='hil', output_dir=str(tmp_path / 'i'),
                                                             **goal))
