@@ -2,7 +2,7 @@
 """Benchmark: the lab's main job in real time (``tools/ehss demo``: plant + controller + recorder, the
 paper's 0.2 m step, d = 0.1 m/s), N consecutive runs per configuration.
 
-Configurations (``--configs``, default ``default,rt,composed,none``):
+Configurations (``--configs``, default ``default,old,rt,composed``):
 
 - ``default``: ``tools/ehss demo`` as a user runs it (separate processes over DDS).
 - ``rt``: ``tools/ehss demo --rt`` (SCHED_FIFO, timer slack, plant busy-wait where permitted; recorder at
@@ -10,6 +10,13 @@ Configurations (``--configs``, default ``default,rt,composed,none``):
 - ``composed``: ``tools/ehss demo --composed`` (plant and controller in one process).
 - ``none``: ``tools/ehss demo --placement none`` (the default without its CPU placement -- plant and
   controller on one CPU, the recorder on the other -- and the kernel deciding: what the placement buys).
+- ``old``: the loop before issue 25 (``EHSS_FASTDDS_PROFILE=none``, ``joint_states_divider:=1``,
+  ``publish_divider:=1``, reliable subscriptions in plant, controller and recorder: every topic every
+  tick over Fast DDS's default transports), the same-run
+  baseline (``--baseline``) every other configuration is compared with, figure by figure: on-time
+  fraction, late + missing, messages per tick, and per process CPU %, CPU us per tick and wake-ups per tick.
+- ``noprofile`` / ``fullrate`` / ``reliablesubs``: one lever at a time (the defaults without the Fast DDS
+  profile; with every topic every tick; with reliable subscriptions).
 - any ``NAME=FLAGS`` adds a configuration with those demo flags, e.g. ``split=--placement split``.
 
 Per run (from the demo's summary.json): on-time fraction, late, missing, ticks (on time + late + missing =
@@ -24,7 +31,7 @@ fresh clone); ``--cold empty`` clears it and lets the first run's nodes compile 
 the bridge (``tools/ehss live`` on a free port, no dashboard) and a viewer subscribed to every channel
 (``ehss_live live_client``), or the command CMD.
 
-    benchmarks/bench_realtime.py                       # 5 x 20 s per configuration (the lead's final run)
+    benchmarks/bench_realtime.py --cold setup --interleave   # 5 x 20 s per configuration (the final run)
     benchmarks/bench_realtime.py --quick               # 2 x 5 s per configuration
     benchmarks/bench_realtime.py --configs default,split='--placement split' --runs 3 --duration 10
 
@@ -51,20 +58,41 @@ sys.path.insert(0, str(ROOT / 'tools'))
 
 from ehss_lab import bench, runtime  # noqa: E402
 
-CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none']}
+#: the loop before issue 25 (every topic every tick, Fast DDS's default transports): the same-run baseline
+OLD_FLAGS = ['EHSS_FASTDDS_PROFILE=none', '--plant-param', 'joint_states_divider:=1',
+             '--controller-param', 'publish_divider:=1',
+             '--plant-param', 'qos_subscription_reliability:=reliable',
+             '--controller-param', 'qos_subscription_reliability:=reliable',
+             '--recorder-param', 'reliability:=match']
+#: the same as the defaults but with reliable subscriptions (plant, controller, recorder): one lever alone
+RELIABLE_SUBS = ['--plant-param', 'qos_subscription_reliability:=reliable',
+                 '--controller-param', 'qos_subscription_reliability:=reliable',
+                 '--recorder-param', 'reliability:=match']
+CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none'],
+           'old': OLD_FLAGS,
+           # one lever at a time: the decimated topics without the profile, the profile at full rate,
+           # reliable subscriptions
+           'noprofile': ['EHSS_FASTDDS_PROFILE=none'],
+           'reliablesubs': RELIABLE_SUBS,
+           'fullrate': ['--plant-param', 'joint_states_divider:=1',
+                        '--controller-param', 'publish_divider:=1']}
+DEFAULT_CONFIGS = 'default,old,rt,composed'
 #: targets (2-vCPU VM, recorder running, every one of the runs): min on-time fraction, 0 missing,
-#: |objective / lockstep - 1| <= 2 %, each process <= 15 % of a core
-TARGET_ON_TIME = {'default': 0.995, 'rt': 0.9999, 'composed': 1.0}
-TARGET_RATIO = 0.02
+#: |objective / lockstep - 1| <= 0.5 %, each process <= 15 % of a core (issue 25)
+TARGET_ON_TIME = {'default': 0.998, 'rt': 0.9999, 'composed': 1.0}
+TARGET_RATIO = 0.005
 TARGET_CPU = 15.0
 TICK_US = 1000.0
 
 
 def _config_flags(spec: str) -> tuple[str, list[str]]:
     """``NAME=[VAR=value ...] DEMO_FLAGS``: leading upper-case assignments become the run's environment."""
-    if '=' in spec:
+    if '=' in spec and spec.split('=', 1)[0] not in CONFIGS:
         name, flags = spec.split('=', 1)
         return name, shlex.split(flags)
+    if '=' in spec:
+        raise SystemExit(f'configuration {spec!r}: {spec.split("=", 1)[0]!r} is a built-in name; '
+                         'pick another')
     if spec not in CONFIGS:
         raise SystemExit(f'unknown configuration {spec!r}: use one of {sorted(CONFIGS)} or NAME=FLAGS')
     return spec, CONFIGS[spec]
@@ -140,9 +168,10 @@ def run_once(name: str, flags: list[str], i: int, duration: float, out: Path, li
     live = _start_live(live_cmd, run_dir / 'live.log', duration * 6 + 600)
     t0 = time.monotonic()
     env = dict(os.environ)
+    assigned = {}
     while flags and re.match(r'^[A-Z_][A-Z0-9_]*=', flags[0]):
         k, v = flags[0].split('=', 1)
-        env[k] = v
+        env[k] = assigned[k] = v
         flags = flags[1:]
     try:
         cmd = [sys.executable, str(ROOT / 'tools' / 'ehss_cli' / 'main.py'), 'demo',
@@ -152,7 +181,8 @@ def run_once(name: str, flags: list[str], i: int, duration: float, out: Path, li
     finally:
         _stop_live(live)
     (run_dir / 'demo.out').write_text(proc.stdout + proc.stderr)
-    row = {'config': name, 'run': i, 'flags': flags, 'wall_s': time.monotonic() - t0, 'exit': proc.returncode,
+    row = {'config': name, 'run': i, 'flags': flags, 'env': assigned, 'wall_s': time.monotonic() - t0,
+           'exit': proc.returncode,
            'loadavg_after': os.getloadavg()}
     if proc.returncode != 0 or not (run_dir / 'summary.json').is_file():
         row['error'] = (proc.stderr or proc.stdout)[-1500:]
@@ -197,7 +227,38 @@ def figures(s: dict) -> dict:
         'rt_refused': {'plant': pl.get('rt_refused'), 'controller': ct.get('rt_refused')},
         'recorded_step_gaps': (s.get('recorder') or {}).get('step_gaps'),
         'recorded_messages': (s.get('recorder') or {}).get('messages'),
+        'messages_per_tick': messages_per_tick(s.get('recorder') or {}),
+        'threads': s.get('threads') or {},
     }
+
+
+def messages_per_tick(rec: dict) -> dict:
+    """Messages the recorder received per topic, per plant_state received (= per tick), and their sum."""
+    topics = rec.get('topics') or {}
+    ticks = next((v.get('received') for k, v in topics.items() if k.endswith('/plant_state')), None)
+    if not ticks:
+        return {}
+    out = {k.rsplit('/', 1)[-1]: round(v.get('received', 0) / ticks, 4) for k, v in topics.items()}
+    out['total'] = round(sum(out.values()), 4)
+    return out
+
+
+def thread_medians(rows: list[dict]) -> dict:
+    """Per process and thread group, the median over the runs of each per-thread figure."""
+    acc: dict = {}
+    for r in rows:
+        for proc, b in (r.get('threads') or {}).items():
+            for name, f in [*b.get('threads', {}).items(), ('**total**', b.get('total') or {})]:
+                d = acc.setdefault(proc, {}).setdefault(name, {})
+                for k, v in f.items():
+                    if isinstance(v, int | float):
+                        d.setdefault(k, []).append(v)
+    out = {}
+    for proc, groups in acc.items():
+        total = groups.pop('**total**', {})
+        out[proc] = {'threads': {n: {k: bench.median(v) for k, v in d.items()} for n, d in groups.items()},
+                     'total': {k: bench.median(v) for k, v in total.items()}}
+    return out
 
 
 def _worst(rows: list[dict], key: str, fn=min):
@@ -223,7 +284,7 @@ def assess(name: str, rows: list[dict]) -> dict:
         'on_time_fraction_every_run': {
             'value': worst_on, 'target': f'>= {tgt_on}', 'pass': worst_on is not None and worst_on >= tgt_on,
             'missed_by': None if worst_on is None else max(0.0, tgt_on - worst_on)},
-        'objective_within_2pct_of_lockstep_every_run': {
+        'objective_within_0.5pct_of_lockstep_every_run': {
             'value': worst_ratio, 'target': f'<= {TARGET_RATIO}',
             'pass': worst_ratio is not None and worst_ratio <= TARGET_RATIO,
             'missed_by': None if worst_ratio is None else max(0.0, worst_ratio - TARGET_RATIO)},
@@ -255,7 +316,61 @@ def assess(name: str, rows: list[dict]) -> dict:
                 [r['objective_ratio'] for r in ok if r.get('objective_ratio') is not None]),
                 'plant_cpu_us_per_tick': bench.median_of(ok, 'plant_cpu_us_per_tick'),
                 'controller_cpu_us_per_state': bench.median_of(ok, 'controller_cpu_us_per_state'),
-                'latency_p50_us': {k: bench.median(v) for k, v in lat.items()}}}
+                'latency_p50_us': {k: bench.median(v) for k, v in lat.items()},
+                'messages_per_tick': {k: bench.median([r['messages_per_tick'][k] for r in ok
+                                                       if k in (r.get('messages_per_tick') or {})])
+                                      for k in (ok[0].get('messages_per_tick') or {}) if ok},
+                'threads': thread_medians(ok)}}
+
+
+def _proc_total(r: dict, proc: str, key: str):
+    return (((r.get('threads') or {}).get(proc) or {}).get('total') or {}).get(key)
+
+
+def versus_baseline(rows: list[dict], name: str, base: str) -> list[dict]:
+    """Figure rows of configuration ``name`` against ``base`` measured in the same run (medians over each
+    one's runs): on-time fraction, late + missing per run, and per process CPU %, CPU us per tick and
+    wake-ups per tick (the per-thread breakdown's totals); messages per tick the recorder received."""
+    a = [r for r in rows if r['config'] == name and 'error' not in r]
+    b = [r for r in rows if r['config'] == base and 'error' not in r]
+    if not a or not b:
+        return []
+    n = min(len(a), len(b))
+    bl = f'{base} (same run, interleaved)'
+    out = [bench.figure(f'{name}: on-time fraction', None, 'fraction of ticks', bl, None, repeats=n,
+                        better='higher', samples=[r.get('on_time_fraction') for r in a],
+                        baseline_samples=[r.get('on_time_fraction') for r in b]),
+           bench.figure(f'{name}: late + missing answers per run', None, 'answers', bl, None, repeats=n,
+                        samples=[(r.get('late') or 0) + (r.get('missing') or 0) for r in a],
+                        baseline_samples=[(r.get('late') or 0) + (r.get('missing') or 0) for r in b]),
+           bench.figure(f'{name}: messages per tick (recorder)', None, 'messages', bl, None, repeats=n,
+                        samples=[(r.get('messages_per_tick') or {}).get('total') for r in a],
+                        baseline_samples=[(r.get('messages_per_tick') or {}).get('total') for r in b])]
+    procs = sorted({p for r in a for p in (r.get('cpu_percent') or {})})
+    for proc in procs:
+        out.append(bench.figure(f'{name}: {proc} CPU', None, '% of a core', bl, None, repeats=n,
+                                target=f'value <= {TARGET_CPU}',
+                                samples=[(r.get('cpu_percent') or {}).get(proc) for r in a],
+                                baseline_samples=[(r.get('cpu_percent') or {}).get(proc) for r in b]))
+        for key, unit in (('cpu_us_per_tick', 'us of CPU per tick (all threads)'),
+                          ('wakeups_per_tick', 'wake-ups per tick (voluntary switches, all threads)')):
+            out.append(bench.figure(f'{name}: {proc} {key.replace("_", " ")}', None, unit, bl, None,
+                                    repeats=n, samples=[_proc_total(r, proc, key) for r in a],
+                                    baseline_samples=[_proc_total(r, proc, key) for r in b]))
+    return out
+
+
+def print_versus(rows: list[dict], names: list[str], base: str) -> dict[str, list[dict]]:
+    """``versus_baseline`` of every configuration but ``base`` (when ``base`` ran), printed as one table."""
+    if base not in names:
+        return {}
+    versus = {name: versus_baseline(rows, name, base) for name in names if name != base}
+    figs = [f for v in versus.values() for f in v]
+    if figs:
+        print(f'\nagainst {base} (medians of the runs; load average '
+              f'{" ".join(f"{x:.2f}" for x in os.getloadavg())}):', flush=True)
+        print(bench.figure_table(figs, width=60), flush=True)
+    return versus
 
 
 def _print_row(r: dict) -> None:
@@ -276,9 +391,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--runs', type=int, default=5, help='consecutive runs per configuration (default 5)')
     ap.add_argument('--duration', type=float, default=20.0, help='seconds per run (default 20)')
-    ap.add_argument('--configs', default='default,rt,composed,none',
-                    help='comma-separated configurations: default, rt, composed, none (the default '
-                         'without its CPU placement) or NAME=DEMO_FLAGS')
+    ap.add_argument('--configs', default=DEFAULT_CONFIGS,
+                    help=f'comma-separated configurations (default {DEFAULT_CONFIGS}): default, old '
+                         '(the loop '
+                         'before issue 25: every topic every tick, no Fast DDS profile), rt, composed, none '
+                         '(the default without its CPU placement), noprofile, fullrate, or NAME=DEMO_FLAGS')
+    ap.add_argument('--baseline', default='old',
+                    help='configuration the others are compared with, figure by figure (default old; '
+                         'with --interleave it runs under the same load)')
     ap.add_argument('--cold', choices=('none', 'setup', 'empty'), default='none',
                     help='before the first run: clear the numba cache and re-warm it as set-up does '
                          '(setup: a fresh clone), or leave it empty (empty)')
@@ -312,6 +432,13 @@ def main(argv: list[str] | None = None) -> int:
         if choice.lease is not None:
             choice.lease.release()
     per = {name: assess(name, [r for r in rows if r['config'] == name]) for name, _ in configs}
+    from ehss_lab import procstat
+    for name, a in per.items():   # the per-thread breakdown (medians over the runs) and messages per tick
+        print(f"\n{name}: per-thread breakdown (median of the runs); messages per tick "
+              f"{a['medians'].get('messages_per_tick')}", flush=True)
+        if a['medians'].get('threads'):
+            print(procstat.table(a['medians']['threads']), flush=True)
+    versus = print_versus(rows, [n for n, _ in configs], args.baseline)
     for name, a in per.items():
         print(f'{name}: {"PASS" if a["pass"] else "FAIL"}  ' + ', '.join(
             f'{k} {"ok" if t["pass"] else "MISSED"}' for k, t in a['targets'].items()), flush=True)
@@ -319,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
                   'cold_start': cold, 'with_live': args.with_live, 'configs': {n: f for n, f in configs},
                   'targets': {'on_time_fraction': TARGET_ON_TIME, 'objective_ratio_deviation': TARGET_RATIO,
                               'cpu_percent_per_process': TARGET_CPU, 'missing_default': 0},
-                  'assessment': per, 'runs': rows,
+                  'assessment': per, 'baseline': args.baseline, 'versus_baseline': versus,
+                  'interleaved': args.interleave, 'runs': rows,
                   'note': 'wall-clock figures depend on what else runs on the machine (see machine.loadavg); '
                           'CPU per tick and the latency breakdown are the per-tick costs'})
     return 0

@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='extra plant parameter (ROS syntax), repeatable')
     parser.add_argument('--controller-param', action='append', default=[], metavar='NAME:=VALUE',
                         help='extra controller parameter (ROS syntax), repeatable')
+    parser.add_argument('--recorder-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='extra recorder parameter (ROS syntax), repeatable (realtime runs default to '
+                             'reliability:=best_effort)')
     parser.add_argument('--out', type=Path, default=None,
                         help='output folder (default runs/demo_<mode>_<UTC time>)')
     parser.add_argument('--compare', nargs='+', default=[], metavar='LAW',
@@ -165,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
     record = summary_record(args, mode, sc, pl, rc, rs_text, t_run, bag, png, bags[1:])
     obj = sc.get('objective')
     record.update(controller_summary=result['controller'], cpu_percent=result['cpu_percent'],
+                  threads=result.get('threads') or {},
                   ready=result['ready'], lockstep_objective=lockstep,
                   objective_ratio=obj / lockstep if lockstep and obj is not None else None,
                   options={k: getattr(args, k) for k in ('rt', 'composed', 'placement', 'command_timing')})

@@ -13,6 +13,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/config/ros2_control', glob('config/ros2_control/*')),
+        ('share/' + package_name + '/config', glob('config/*.xml')),   # the lab's Fast DDS profile
     ],
     install_requires=['setuptools'],
     extras_require={'test': ['pytest']},  # colcon test runs test/ with pytest

@@ -40,7 +40,7 @@ from ehss_common import wire
 from ehss_common.graph import PublisherWatch
 from ehss_common.node_main import run_node
 from ehss_common.parameters import declare, watch
-from ehss_common.qos import lab_qos_from, latched_qos
+from ehss_common.qos import lab_qos_from, lab_sub_qos_from, latched_qos
 from ehss_common.rcl import RawPublisher, WaitSet
 from ehss_common.realtime import JitLedger, apply_settings, freeze_heap, sleep_until
 from ehss_common.stats import Ring
@@ -92,7 +92,7 @@ class PlantNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_ready = self.create_publisher(DiagnosticStatus, 'ready', latched_qos())
         self.sub_cmd = None if composed else self.create_subscription(
-            ValveCommand, 'valve_command', self._on_command_bytes, qos, raw=True)
+            ValveCommand, 'valve_command', self._on_command_bytes, lab_sub_qos_from(cfg), raw=True)
         self._subs = [] if composed else [self.sub_cmd]
         if values['joint_state_topic'] and not composed:
             from .joint_state_topic import JointStateTopic
@@ -163,12 +163,17 @@ class PlantNode(Node):
         cfg = self._cfg
         if self.pub_clock is not None and cfg['publish_clock']:
             self._pub('clock', self.pub_clock)(wire.CLOCK.pack(sec, nsec))
-        if cfg['publish_joint_states']:
+        if cfg['publish_joint_states'] and s.k % cfg['joint_states_divider'] == 0:
             self._pub('joint', self.pub_joint)(wire.JOINT_STATE.pack(sec, nsec, sample[2], sample[3],
                                                                      s.params.S * sample[4]))
         for ext in self.extensions:
             ext.published(sample, sec, nsec)
         return sample, sec, nsec
+
+    def joint_states_due(self, k: int) -> bool:
+        """joint_states goes out with state ``k`` (``publish_joint_states``, every ``joint_states_divider``-th
+        step)."""
+        return bool(self._cfg['publish_joint_states']) and k % self._cfg['joint_states_divider'] == 0
 
     def _pub(self, key: str, publisher):
         raw = self._raw.get(key)
@@ -181,7 +186,7 @@ class PlantNode(Node):
         self._command(data, None)
 
     def _command(self, data: bytes, info: dict | None) -> None:
-        _sec, _nsec, step, u = wire.VALVE_COMMAND.unpack_any(data)
+        _sec, _nsec, step, u, _r, _sat = wire.VALVE_COMMAND.unpack_any(data)
         s = self.session
         if info is not None:
             self.loop.command_info(step, info, self.mode == 'realtime')
@@ -408,7 +413,7 @@ class PlantNode(Node):
         m.plant_advance_carry(x, 0.0, 0.0, 0.5 * s.dt, s.p, 0.0, 0.0)
         s.sample()
         wire.PLANT_STATE.pack(0, 0, *s.sample())
-        wire.VALVE_COMMAND.unpack(wire.VALVE_COMMAND.pack(0, 0, 0, 0.0))
+        wire.VALVE_COMMAND.unpack(wire.VALVE_COMMAND.pack(0, 0, 0, 0.0, 0.0, False))
         freeze_heap()
         return time.monotonic() - t0
 

@@ -5,7 +5,8 @@ the tuner for confirmation episodes and by ``tools/ehss demo``).
 Subscriptions are made when a topic's first publisher appears, with the publishers' QoS
 (best-effort if any publisher is, so nothing is refused) and ``raw=True`` (the bytes go to the bag
 untouched but trimmed to their exact CDR length). Lost messages are found, for ehss_msgs types with a
-``step`` field, as gaps in the step sequence (``step_gaps``); ``received`` per topic can be compared with
+``step`` field, as gaps in the step sequence (``step_gaps``, counted on the topic's stride: a topic published
+every 10th step misses nothing when its steps go 0, 10, 20); ``received`` per topic can be compared with
 what the publisher sent.
 
 The node's parameters are the table ``ehss_record.param_specs.RECORDER`` (docs/recording.md). On exit it
@@ -16,6 +17,7 @@ prints one JSON line ``{"recorder": {...stats}}``; bad start-up input exits 2 wi
 from __future__ import annotations
 
 import json
+import math
 import struct
 import sys
 import time
@@ -68,9 +70,27 @@ class TopicStats:
 
     type: str
     received: int = 0
-    step_gaps: int = 0     #: missing steps between consecutive messages (ehss_msgs step types)
+    step_gaps: int = 0     #: messages missing between consecutive ones, on the topic's stride (step types)
     repeats: int = 0       #: messages whose step did not increase (e.g. after a reset)
+    stride: int = 0        #: steps between messages: gcd of the increments (1 = every step; a divider)
     last_step: int = -1
+    _span: int = 0         #: sum of the step increments
+    _increments: int = 0   #: number of increments
+
+    def add_step(self, k: int) -> None:
+        """Account message step ``k``: gaps = increments' sum / stride - increments (retroactive when the
+        stride shrinks), repeats when the step does not increase."""
+        last = self.last_step
+        if last >= 0:
+            d = k - last
+            if d > 0:
+                self.stride = math.gcd(self.stride, d)
+                self._span += d
+                self._increments += 1
+                self.step_gaps = self._span // self.stride - self._increments
+            else:
+                self.repeats += 1
+        self.last_step = k
 
 
 class BagRecorder:
@@ -85,12 +105,15 @@ class BagRecorder:
                  chunk_size: int = 1 << 20, overwrite: bool = False, queue_depth: int = 10000,
                  use_node_clock: bool = False, custom_data: dict[str, str] | None = None,
                  plant_node: str | None = 'ehss_plant', snapshot_period: float = 5.0,
-                 expect: list[str] | None = None, callback_group: Any = None) -> None:
+                 expect: list[str] | None = None, callback_group: Any = None,
+                 reliability: str = 'match') -> None:
         self.node = node
         #: the subscriptions' callback group (None: the node's default, run by its executor)
         self.callback_group = callback_group
         self.all_topics = all_topics
         self.queue_depth = int(queue_depth)
+        #: 'match' (the publishers' reliability) or 'best_effort' (always)
+        self.reliability = reliability
         self.use_node_clock = use_node_clock
         self.writer = BagWriter(output, {}, compression=compression, chunk_interval=chunk_interval,
                                 chunk_size=chunk_size, overwrite=overwrite, custom_data=custom_data)
@@ -197,7 +220,8 @@ class BagRecorder:
         from rclpy.qos import DurabilityPolicy
 
         offered = [QosSpec.from_rclpy(p.qos_profile) for p in pubs]
-        best_effort = any(q.reliability == 'best_effort' for q in offered)
+        best_effort = (self.reliability == 'best_effort'
+                       or any(q.reliability == 'best_effort' for q in offered))
         qos = lab_qos('best_effort' if best_effort else 'reliable', self.queue_depth)
         if all(q.durability == 'transient_local' for q in offered):
             qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
@@ -244,13 +268,7 @@ class BagRecorder:
             t = clock.now().nanoseconds if clock is not None else time.time_ns()
             st.received += 1
             if has_step:
-                k = step_of(data)
-                if st.last_step >= 0:
-                    if k > st.last_step + 1:
-                        st.step_gaps += k - st.last_step - 1
-                    elif k <= st.last_step:
-                        st.repeats += 1
-                st.last_step = k
+                st.add_step(step_of(data))
             if self.error is None:
                 try:
                     write(name, data, t)
@@ -268,7 +286,8 @@ class BagRecorder:
     # -- results
     def summary(self) -> dict[str, Any]:
         """Figures of the recording so far (per topic and totals)."""
-        topics = {n: {k: v for k, v in asdict(s).items() if k != 'last_step'} for n, s in self.stats.items()}
+        topics = {n: {k: v for k, v in asdict(s).items() if k != 'last_step' and not k.startswith('_')}
+                  for n, s in self.stats.items()}
         for n, s in topics.items():
             s['recorded'] = self.writer.topics[n].count if n in self.writer.topics else 0
         return {
@@ -401,6 +420,7 @@ class RecorderNode(Node):
                 self, p['output'], p['topics'], all_topics=p['all_topics'], compression=p['compression'],
                 chunk_interval=p['chunk_interval'], chunk_size=p['chunk_size'], overwrite=p['overwrite'],
                 queue_depth=p['queue_depth'], plant_node=p['plant_node'] or None,
+                reliability=p['reliability'],
                 use_node_clock=self.get_parameter('use_sim_time').value, expect=p['expect'],
                 callback_group=_TakenByTheLoop() if p['executor'] == 'drain' else None)
         except BagError as exc:  # e.g. an output folder that cannot be created: bad start-up input
