@@ -219,24 +219,37 @@ def _random_streams(plant: PlantParams, n: int, seeds: np.ndarray) -> tuple[np.n
     return D, noise
 
 
-def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None = None,
-                   reference: ReferenceSpec | str | None = None, duration: float = 20.0,
-                   control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
-                   nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
-                   cstate0: np.ndarray | None = None, n_episodes: int | None = None,
-                   record_estimates: bool = True, command_delay_ticks: int = 0) -> Traces:
-    """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
+@dataclass(frozen=True)
+class EpisodeSetup:
+    """The inputs of a batch of closed-loop episodes, resolved (``episode_setup``): what ``simulate_batch``
+    and the lane-parallel evaluator (``ehss_controller.lanes``) both start from."""
 
-    gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
-    plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
-    pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
-    (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
-    (scenario random streams) or one for all. record_estimates=False skips the (N, n+1, E) estimate traces
-    (``Traces.estimates`` is then (N, 0, E)): less memory traffic for the tuner. command_delay_ticks:
-    transport delay of the command in plant ticks, as the plant node's lockstep parameter of the same
-    name: the command answering state k is applied over tick k + delay (0 = lockstep without delay; a
-    realtime run whose answers miss the next deadline sees 1-2). ``Traces.u`` stays the command as
-    computed, ``Traces.meta`` records the delay. Returns ``Traces`` at the plant tick."""
+    lid: int                  # law id
+    name: str                 # law name
+    G: np.ndarray             # (N, G) gain rows
+    seeds: np.ndarray         # (N,) scenario seeds
+    n_episodes: int
+    delay: int                # command transport delay [plant ticks]
+    plant: PlantParams        # at the plant tick of the control rate
+    ratio: int                # plant ticks per control tick
+    p: np.ndarray             # packed plant
+    nominal: np.ndarray       # the controller's model vector
+    spec: ReferenceSpec
+    n: int                    # plant ticks
+    t: np.ndarray             # (n + 1,) [s]
+    ref4: np.ndarray          # (4, n + 1) reference and derivatives
+    ref: np.ndarray           # (n + 1, 4) contiguous
+    D: np.ndarray             # random-disturbance streams
+    noise: np.ndarray         # sensor-noise streams
+    C0: np.ndarray            # (N, CSTATE_SIZE) initial controller states (a copy)
+
+
+def episode_setup(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None,
+                  reference: ReferenceSpec | str | None, duration: float, control_rate_hz: float,
+                  seeds: int | np.ndarray | list[int], nominal: np.ndarray | None, current_limit: float,
+                  cstate0: np.ndarray | None, n_episodes: int | None,
+                  command_delay_ticks: int) -> EpisodeSetup:
+    """Resolve ``simulate_batch``'s arguments (same meaning and defaults) into an :class:`EpisodeSetup`."""
     lid = laws.law_id(law)
     name = laws.law_name(lid)
     G, seeds_arr = _episode_rows(name, gains, seeds, n_episodes)
@@ -256,19 +269,43 @@ def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: Plant
     D, noise = _random_streams(plant, n, seeds_arr)
     C0 = np.zeros((n_ep, laws.CSTATE_SIZE)) if cstate0 is None else np.ascontiguousarray(
         np.broadcast_to(np.asarray(cstate0, dtype=np.float64), (n_ep, laws.CSTATE_SIZE)))
-    slots = np.array(laws.ESTIMATE_SLOTS[name], dtype=np.int64)
-    shape = (n_ep, n + 1)
+    return EpisodeSetup(lid, name, G, seeds_arr, n_ep, delay, plant, ratio, p, nominal, spec, n, t, ref4, ref,
+                        D, noise, C0)
+
+
+def simulate_batch(law: str | int, gains: np.ndarray | dict | None, plant: PlantParams | None = None,
+                   reference: ReferenceSpec | str | None = None, duration: float = 20.0,
+                   control_rate_hz: float = 1000.0, seeds: int | np.ndarray | list[int] = 0,
+                   nominal: np.ndarray | None = None, current_limit: float = laws.DEFAULT_CURRENT_LIMIT,
+                   cstate0: np.ndarray | None = None, n_episodes: int | None = None,
+                   record_estimates: bool = True, command_delay_ticks: int = 0) -> Traces:
+    """Run N closed-loop episodes of ``duration`` [s] in one jitted kernel (prange over episodes).
+
+    gains: (N, G) array, one row per episode, a (G,) row, a dict of overrides, or None (defaults).
+    plant: true plant (``PlantParams``; default Table 1 with the paper's d = 0.1 m/s is *not* implied:
+    pass ``paper_step_plant()`` for the paper's experiment). nominal: the controller's model vector
+    (default ``laws.nominal_vector(PlantParams(), current_limit)``: Table 1). seeds: one per episode
+    (scenario random streams) or one for all. record_estimates=False skips the (N, n+1, E) estimate traces
+    (``Traces.estimates`` is then (N, 0, E)): less memory traffic for the tuner. command_delay_ticks:
+    transport delay of the command in plant ticks, as the plant node's lockstep parameter of the same
+    name: the command answering state k is applied over tick k + delay (0 = lockstep without delay; a
+    realtime run whose answers miss the next deadline sees 1-2). ``Traces.u`` stays the command as
+    computed, ``Traces.meta`` records the delay. Returns ``Traces`` at the plant tick."""
+    e = episode_setup(law, gains, plant, reference, duration, control_rate_hz, seeds, nominal, current_limit,
+                      cstate0, n_episodes, command_delay_ticks)
+    slots = np.array(laws.ESTIMATE_SLOTS[e.name], dtype=np.int64)
+    shape = (e.n_episodes, e.n + 1)
     pos, vel, prs, U, UU = (np.empty(shape) for _ in range(5))
-    EST = np.empty((n_ep, n + 1 if record_estimates else 0, slots.size))
-    div = np.zeros(n_ep, dtype=np.bool_)
-    _run_batch(lid, G, C0, nominal, p, plant.initial_state(), ref, D, noise, ratio, plant.dt, slots,
-               pos, vel, prs, U, UU, EST, div, bool(record_estimates), delay)
-    lim = float(nominal[laws.common.N_UMAX])
+    EST = np.empty((e.n_episodes, e.n + 1 if record_estimates else 0, slots.size))
+    div = np.zeros(e.n_episodes, dtype=np.bool_)
+    _run_batch(e.lid, e.G, e.C0, e.nominal, e.p, e.plant.initial_state(), e.ref, e.D, e.noise, e.ratio,
+               e.plant.dt, slots, pos, vel, prs, U, UU, EST, div, bool(record_estimates), e.delay)
+    lim = float(e.nominal[laws.common.N_UMAX])
     sat = (np.abs(UU) > lim) if lim > 0 else np.zeros(shape, dtype=bool)
-    return Traces(t, ref4, pos, vel, prs, U, UU, sat, EST, laws.ESTIMATE_NAMES[name], div, name, G,
-                  float(control_rate_hz), plant.dt, ratio, lim,
-                  {'reference': str(spec), 'duration': float(duration), 'seeds': seeds_arr.tolist(),
-                   'command_delay_ticks': delay})
+    return Traces(e.t, e.ref4, pos, vel, prs, U, UU, sat, EST, laws.ESTIMATE_NAMES[e.name], div, e.name,
+                  e.G, float(control_rate_hz), e.plant.dt, e.ratio, lim,
+                  {'reference': str(e.spec), 'duration': float(duration), 'seeds': e.seeds.tolist(),
+                   'command_delay_ticks': e.delay})
 
 
 def simulate(law: str | int, gains: np.ndarray | dict | None = None, plant: PlantParams | None = None,

@@ -26,10 +26,10 @@ from ehss_plant.lanes import advance_lanes, workspace
 from ehss_plant.model import P_DT, PlantParams, measure
 
 from . import laws
-from .closed_loop import DIVERGENCE_POSITION, _delay_ticks, _episode_rows, _plant_for_rate, _random_streams
+from .closed_loop import DIVERGENCE_POSITION, episode_setup
 from .laws.common import C_U_PREV
 from .objective import SAMPLE_PERIOD, sample_indices
-from .reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate
+from .reference import ReferenceSpec
 
 __all__ = ['objective_lanes', 'MAX_GROUP', 'default_group']
 
@@ -176,38 +176,22 @@ def objective_lanes(law: str | int, gains: np.ndarray | dict | None, plant: Plan
     non-finite episode, as ``objective.objective``), ``objective_error``, ``objective_effort`` (the two
     sums), ``diverged`` (N,) float 0/1, and the plant integrator's work per episode ``attempts``,
     ``rejected``, ``forced`` (N,) int."""
-    lid = laws.law_id(law)
-    name = laws.law_name(lid)
-    G, seeds_arr = _episode_rows(name, gains, seeds, n_episodes)
-    n_ep = G.shape[0]
-    delay = _delay_ticks(command_delay_ticks)
-    if group is None:
-        group = default_group(n_ep)
-    if int(group) < 1:
+    if group is not None and int(group) < 1:
         raise ValueError(f'group must be >= 1 (got {group!r})')
-    plant = plant or PlantParams()
-    plant, ratio = _plant_for_rate(plant, control_rate_hz)
-    p = plant.pack()
-    nominal = laws.nominal_vector(PlantParams(), current_limit) if nominal is None else \
-        np.asarray(nominal, dtype=np.float64)
-    spec = reference if isinstance(reference, ReferenceSpec) else (
-        ReferenceSpec.parse(reference) if reference else DEFAULT_REFERENCE)
-    n = int(round(duration / plant.dt))
-    t = np.arange(n + 1) * plant.dt
-    idx = sample_indices(t, sample_period)
+    e = episode_setup(law, gains, plant, reference, duration, control_rate_hz, seeds, nominal, current_limit,
+                      cstate0, n_episodes, command_delay_ticks)
+    n_ep, n = e.n_episodes, e.n
+    group = default_group(n_ep) if group is None else int(group)
+    idx = sample_indices(e.t, sample_period)
     stride = int(idx[0]) if idx.size else n + 1
     last_sample = int(idx[-1]) if idx.size else -1
-    ref = np.ascontiguousarray(evaluate(spec, t).T)
-    D, noise = _random_streams(plant, n, seeds_arr)
-    C = np.zeros((n_ep, laws.CSTATE_SIZE)) if cstate0 is None else np.array(
-        np.broadcast_to(np.asarray(cstate0, dtype=np.float64), (n_ep, laws.CSTATE_SIZE)))
-    G = np.array(G)   # the laws may write their gains row (as closed_loop's per-episode copy)
+    G = np.array(e.G)   # the laws may write their gains row (as closed_loop's per-episode copy)
     err = np.zeros(n_ep)
     eff = np.zeros(n_ep)
     div = np.zeros(n_ep, dtype=np.bool_)
     work = np.zeros((3, n_ep), dtype=np.int64)
-    _run_lanes(lid, G, C, nominal, p, plant.initial_state(), ref, D, noise, ratio, plant.dt, delay, stride,
-               last_sample, int(group), err, eff, div, work)
+    _run_lanes(e.lid, G, e.C0, e.nominal, e.p, e.plant.initial_state(), e.ref, e.D, e.noise, e.ratio,
+               e.plant.dt, e.delay, stride, last_sample, group, err, eff, div, work)
     e_part = gamma1 * err
     u_part = gamma2 * eff
     obj = e_part + u_part
