@@ -1,5 +1,7 @@
 """`tools/ehss resim BAG`: re-simulate a bag's valve commands with the plant model and report the
-largest deviation from its recorded plant states (a lockstep bag must match exactly)."""
+largest deviation from its recorded plant states (a lockstep bag that begins at a reset must match
+exactly; one that begins mid-run does not: the integrator step the plant carried into its first recorded
+tick is not in the bag, docs/recording.md)."""
 
 from __future__ import annotations
 

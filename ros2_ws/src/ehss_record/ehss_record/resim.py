@@ -6,8 +6,11 @@ For step k the model starts from the recorded true state of the first step (``tr
 (the plant node's kernel) holding the command that answered step k, with the random-disturbance stream
 of the recorded seed. The plant parameters come from the bag (``custom_data['ehss.plant_parameters']``,
 snapshotted by the recorder from the plant node) unless given. A lockstep bag re-simulates exactly
-(deviation 0 or at rounding level); a realtime bag shows how far the held commands drifted from the
-ones recorded (late/missed commands, watchdog).
+(deviation 0 or at rounding level) when it begins at a reset: ``run_ticks`` starts with no carried
+integrator step, as the plant does after a reset or ``set_state``; a bag that begins mid-run differs at the
+integrator's tolerance (the step the plant carried into its first recorded tick is not recorded); a
+realtime bag shows how far the held commands drifted from the ones recorded (late/missed commands,
+watchdog).
 """
 
 from __future__ import annotations
