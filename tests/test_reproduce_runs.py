@@ -219,7 +219,8 @@ def test_figures_show_the_transient_beside_the_full_run(uninterrupted: Path, tmp
     settling = [score(tr).get('settling_time') for tr in traces]
     t0, t1 = plot.transient_window(traces, settling)
     tr = traces[0]
-    moved = float(tr.t[np.nonzero(np.abs(tr.r - tr.r[0]) > 1e-12)[0][0]])
+    changes = np.nonzero(np.abs(tr.r - tr.r[0]) > 1e-12)[0]
+    moved = float(tr.t[changes[0]]) if changes.size else float(tr.t[0])  # a step at t = 0: r[0] is its value
     finite = [s for s in settling if s is not None and np.isfinite(s)]
     assert t0 <= moved < t1 and t1 - t0 >= min(plot.TRANSIENT_S, float(tr.t[-1]) - t0) - 1e-9
     if finite and np.median(finite) <= plot.TRANSIENT_MAX_S:

@@ -1004,6 +1004,7 @@ def run(args: argparse.Namespace, make_report: MakeReport, plot_convergence: Plo
     abc = abc_runs(st)
     planned = abc + final_runs(st, None, 'model') + ([] if args.skip_hil else final_runs(st, None, 'hil'))
     progress = Progress(planned)
+    progress.start_ticker()
     dask = None
     old_term = signal.signal(signal.SIGTERM, _sigterm)
     try:

@@ -30,6 +30,7 @@ import hashlib
 import json
 import os
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterable
@@ -240,7 +241,22 @@ class Progress:
         self.kind_span: dict[str, list[float]] = {}
         self.kind_done: dict[str, float] = {}
         self._last_line = -1e300
+        self._last_event: float | None = None
         self._drawn = False
+        self._lock = threading.RLock()
+        self._ticker: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    def start_ticker(self) -> None:
+        """Redraw the line every ``interval`` s (every second on a terminal) between events, so that the
+        elapsed time and the ETA keep moving during a long ABC cycle or HIL episode."""
+        period = 1.0 if self.tty else self.interval
+
+        def tick() -> None:
+            while not self._stop.wait(period):
+                self.render(force=True)
+        self._ticker = threading.Thread(target=tick, name='reproduce-progress', daemon=True)
+        self._ticker.start()
 
     # ----------------------------------------------------------------- events
     def stage(self, text: str) -> None:
@@ -249,6 +265,7 @@ class Progress:
 
     def start(self, run: Run) -> None:
         now = self.clock()
+        self._last_event = now
         if self.first_compute is None:
             self.first_compute = now
         for g in self._keys(run):
@@ -260,6 +277,7 @@ class Progress:
         it came from its journal (counts as resumed work, not into the measured rate)."""
         k = (run.stage, run.name)
         self.partial[k] = min(1.0, max(0.0, float(fraction)))
+        self._last_event = self.clock()
         if resumed:
             self.base[k] = self.partial[k]
             for g in self._keys(run):
@@ -274,6 +292,7 @@ class Progress:
         k = (run.stage, run.name)
         self.partial.pop(k, None)
         base = self.base.pop(k, 0.0)
+        self._last_event = self.clock()
         if k in self.done:
             return
         self.done.add(k)
@@ -291,13 +310,14 @@ class Progress:
 
     def note(self, msg: str) -> None:
         """A log line (above the progress line on a terminal)."""
-        if self.tty and self._drawn:
-            self.stream.write('\r\x1b[K')
-        self.stream.write(f'[reproduce {time.strftime("%H:%M:%S")}] {msg}\n')
-        self._drawn = False
-        if self.tty:
-            self.render(force=True)
-        self.stream.flush()
+        with self._lock:
+            if self.tty and self._drawn:
+                self.stream.write('\r\x1b[K')
+            self.stream.write(f'[reproduce {time.strftime("%H:%M:%S")}] {msg}\n')
+            self._drawn = False
+            if self.tty:
+                self.render(force=True)
+            self.stream.flush()
 
     # ----------------------------------------------------------------- the line
     def fraction(self) -> float:
@@ -310,16 +330,15 @@ class Progress:
 
     def _rates(self) -> dict[str, float]:
         """Measured wall seconds per unit of work of each kind and group computed so far (their runs' time
-        span over their finished and partial work; runs of a kind run together, in-process or on Dask)."""
+        span up to their last event over their finished and partial work; runs of a kind run together,
+        in-process or on Dask)."""
         rates = {}
-        now = self.clock()
         for g, (t0, t1) in self.kind_span.items():
             mine = [k for k in self.partial if k in self.runs and g in self._keys(self.runs[k])]
             done = self.kind_done.get(g, 0.0) + sum(
                 self.runs[k].work * (self.partial[k] - self.base.get(k, 0.0)) for k in mine)
-            spent = (now if mine else t1) - t0
-            if done > 0 and spent > 0:
-                rates[g] = spent / done
+            if done > 0 and t1 - t0 > 0:
+                rates[g] = (t1 - t0) / done
         return rates
 
     def eta(self) -> float | None:
@@ -336,6 +355,8 @@ class Progress:
             rate = rates.get(r.group) or rates.get(r.kind) or (
                 ref_rate * WORK_WEIGHT.get(r.kind, 1.0) / WORK_WEIGHT.get(ref_kind, 1.0))
             left += r.work * (1.0 - self.partial.get(k, 0.0)) * rate
+        if self.partial and self._last_event is not None:  # counts down between events
+            left = max(0.0, left - (self.clock() - self._last_event))
         return left
 
     def line(self) -> str:
@@ -346,24 +367,29 @@ class Progress:
                 f'ETA {_hms(eta) if eta is not None else "?"}')
 
     def render(self, force: bool = False) -> None:
-        now = self.clock()
-        if self.tty:
-            if force or now - self._last_line >= 0.2:
-                self.stream.write('\r\x1b[K' + self.line())
+        with self._lock:
+            now = self.clock()
+            if self.tty:
+                if force or now - self._last_line >= 0.2:
+                    self.stream.write('\r\x1b[K' + self.line())
+                    self.stream.flush()
+                    self._drawn = True
+                    self._last_line = now
+            elif force or now - self._last_line >= self.interval:
+                self.stream.write(self.line() + '\n')
                 self.stream.flush()
-                self._drawn = True
                 self._last_line = now
-        elif force or now - self._last_line >= self.interval:
-            self.stream.write(self.line() + '\n')
-            self.stream.flush()
-            self._last_line = now
 
     def close(self) -> None:
-        self.render(force=True)
-        if self.tty:
-            self.stream.write('\n')
-            self.stream.flush()
-            self._drawn = False
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join(5)
+        with self._lock:
+            self.render(force=True)
+            if self.tty:
+                self.stream.write('\n')
+                self.stream.flush()
+                self._drawn = False
 
 
 class DaskRuns:

@@ -237,3 +237,22 @@ def test_eta_uses_each_laws_own_rate_once_measured() -> None:
     clock.now = 21.0
     p.advance(b, 0.5)                         # the fast law: 0.2 s a unit; the slow one stays at 2 s
     assert abs(p.eta() - (2.0 * 10 + 0.2 * 5)) < 1e-9
+
+
+def test_eta_counts_down_between_events_and_the_ticker_redraws() -> None:
+    import time as _time
+
+    clock, out = Clock(), io.StringIO()
+    runs = _runs()
+    p = Progress(runs, stream=out, interval=0.05, clock=clock)
+    p.start(runs[0])
+    clock.now = 10.0
+    p.advance(runs[0], 0.5)
+    eta = p.eta()
+    clock.now = 13.0                          # no event for 3 s: 3 s less to go, the rate unchanged
+    assert abs(p.eta() - (eta - 3.0)) < 1e-9
+    lines = out.getvalue().count('\n')
+    p.start_ticker()
+    _time.sleep(0.5)
+    p.close()
+    assert out.getvalue().count('\n') >= lines + 3 and '0m13s elapsed' in out.getvalue().splitlines()[-1]
