@@ -32,6 +32,7 @@
   <exec_depend>pid_controller</exec_depend>
   <exec_depend>ros2topic</exec_depend>
   <exec_depend>python3-psutil</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-yaml</test_depend>
   <export>
