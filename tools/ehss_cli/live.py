@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import subprocess
 import sys
 from pathlib import Path
 
@@ -59,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'tools/ehss live: {EXE} is not installed (run tools/setup.sh)', file=sys.stderr)
         return 1
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='1')
-    proc = subprocess.Popen(command(args), env=env,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    from ehss_common import containment
+    proc = containment.popen(command(args), env=env)
     try:
         return proc.wait()
     except KeyboardInterrupt:  # the terminal's Ctrl-C reached the bridge too

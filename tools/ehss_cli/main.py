@@ -80,7 +80,20 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, '_run', None):
         parser.print_help()
         return 0 if not argv else 2
-    return int(args._run(args) or 0)
+    old = None
+    try:  # SIGTERM and SIGHUP end a subcommand like Ctrl-C: its clean-up stops what it started
+        from ehss_common import containment
+        old = containment.forward_stop_signals()
+    except ModuleNotFoundError:  # before the first build (setup, help)
+        pass
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print('tools/ehss: interrupted', file=sys.stderr)
+        return 130
+    finally:
+        if old is not None:
+            containment.restore_signals(old)
 
 
 if __name__ == '__main__':

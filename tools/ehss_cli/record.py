@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -114,8 +113,8 @@ def run(args: argparse.Namespace) -> int:
     if args.nice:
         ros += ['-p', f'nice:={args.nice}']
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='1')
-    proc = subprocess.Popen([str(exe), *ros], env=env,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    from ehss_common import containment
+    proc = containment.popen([str(exe), *ros], env=env)
     try:
         return proc.wait()
     except KeyboardInterrupt:  # the terminal's Ctrl-C reached the recorder too; let it finalise

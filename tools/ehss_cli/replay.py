@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import subprocess
 from pathlib import Path
 
 HELP = 'replay a bag on its topics with the recorded timing (rate, loop, topic filter, /clock)'
@@ -31,8 +30,8 @@ def run(args: argparse.Namespace) -> int:
     if args.topics:
         ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOCALHOST_ONLY='1')
-    proc = subprocess.Popen([str(exe), *ros], env=env,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    from ehss_common import containment
+    proc = containment.popen([str(exe), *ros], env=env)
     try:
         return proc.wait()
     except KeyboardInterrupt:

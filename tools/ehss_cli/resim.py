@@ -67,7 +67,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(res.to_dict(), indent=1) + '\n')
     if res.bag_warning:
-        print(f'WARNING: re-simulated only what could be read: {res.bag_warning}', file=sys.stderr)
+        cut = (f' ({res.cut_states} states past the last readable command left out: the bag is cut '
+               'there, not a model deviation)' if res.cut_states else '')
+        print(f'WARNING: the bag is cut or damaged; re-simulated only what could be read{cut}: '
+              f'{res.bag_warning}', file=sys.stderr)
     if args.require_exact and not res.exact:
         return 1
     return 3 if res.bag_warning else 0  # 3: finished on a damaged or cut bag (docs/recording.md)

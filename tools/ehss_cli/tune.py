@@ -33,6 +33,11 @@ RIG_PLANT = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'autostart:=fal
              '-p', 'publish_clock:=false', '-p', 'disturbance:=constant', '-p', 'dist_amplitude:=0.1']
 #: how long the goal's acceptance is awaited before the handle is built from the goal's own id [s]
 GOAL_RESPONSE_S = 10.0
+#: exit codes (docs/reliability.md, "Exit and result codes"): 0 a finite best found and written
+EXIT_FAILED = 1        # the run failed: no finite objective, every episode failed, the tuner refused
+EXIT_BAD_INPUT = 2     # options or goal refused before anything ran
+EXIT_NOT_READY = 3     # rigs or tuner not there / not ready
+EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM/SIGHUP: the run was cancelled; the best so far is printed
 
 
 def _gain(text: str) -> tuple[str, float, float, bool]:
@@ -161,17 +166,22 @@ def _run_local(args, names, lo, hi, logs) -> int:
     finally:
         ev.close()
     print()
-    write_results(args.out, res, args.controller, names,
-                  comment=f'tools/ehss tune: best of {res.evaluations} model evaluations, '
-                          f'objective {res.f!r}')
+    files = write_results(args.out, res, args.controller, names,
+                          comment=f'tools/ehss tune: best of {res.evaluations} model evaluations, '
+                                  f'objective {res.f!r}')
     where = f'Dask at {args.dask}' if args.dask else 'in-process'
     best = ', '.join(f'{n} = {v:.8g}' for n, v in zip(names, res.x, strict=True))
+    wrote = ', '.join(Path(f).name for f in files.values())
     print(f'best objective {res.f:.8g} at {best}'
           + f' ({res.evaluations} evaluations {where}, {res.cycles} cycles, stop: {res.stop_reason}, '
-          f'{time.perf_counter() - t0:.1f} s)\nwrote {args.out}/params.yaml, history.json, history.csv')
+          f'{time.perf_counter() - t0:.1f} s)\nwrote {wrote} in {args.out}')
     for note in ev.lost:
         print(f'lost: {note}')
-    return 0
+    if 'params' not in files:
+        print(f'tools/ehss tune: no candidate gave a finite objective (best {res.f}): no params.yaml written',
+              file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_INTERRUPTED if res.stop_reason == 'interrupted' else 0
 
 
 def _progress(args, opt, names, rec, t0: float) -> None:
@@ -352,41 +362,54 @@ def _send(node, ac, goal, args):
     from action_msgs.msg import GoalStatus
     gh = _goal_handle(node, ac, goal, args)
     if gh is None:
-        return None
+        return None, False
     rf = gh.get_result_async()
+    interrupted = False
     try:
         why = _wait_result(node, ac, rf, args.timeout)
-    except KeyboardInterrupt:
-        why = 'interrupted'
+    except KeyboardInterrupt:   # SIGINT, SIGTERM, SIGHUP (tools/ehss main): cancel, report the best so far
+        why, interrupted = 'interrupted', True
     if why:
         print(f'\n{why}: cancelling ...', flush=True)
         cf = gh.cancel_goal_async()
         rclpy.spin_until_future_complete(node, cf, timeout_sec=10)
         rclpy.spin_until_future_complete(node, rf, timeout_sec=60)
     if not rf.done():
-        return None
+        return None, interrupted
     if rf.result().status == GoalStatus.STATUS_UNKNOWN:
         print('tools/ehss tune: the tuner does not know the goal (it never arrived)', file=sys.stderr)
         rclpy.spin_until_future_complete(node, gh.cancel_goal_async(), timeout_sec=5)  # should it arrive late
-        return None
-    return rf.result().result
+        return None, interrupted
+    return rf.result().result, interrupted
 
 
-def _report(r) -> int:
+def _report(r, interrupted: bool = False) -> int:
+    """Print the result; the exit code (``EXIT_*``)."""
+    import math
+
     from ehss_msgs.msg import Result
     if r is None:
         print('tools/ehss tune: no result from the tuner', file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     for text in r.lost:
         print(f'lost: {text}')
+    best = (', '.join(f'{n} = {v:.8g}' for n, v in zip(r.gain_names, r.best_gains, strict=True))
+            if len(r.best_gains) == len(r.gain_names) else '')
+    have_best = math.isfinite(r.best_objective) and bool(r.params_file)
     if r.result.result != Result.RESULT_OK:
         print(f'tools/ehss tune: {r.result.error_message}', file=sys.stderr)
-        return 1
-    print(f'\nbest objective {r.best_objective:.8g} at ' + ', '.join(
-        f'{n} = {v:.8g}' for n, v in zip(r.gain_names, r.best_gains, strict=True))
-        + f'; confirmed (HIL) {r.confirmed_objective:.8g}\nparams {r.params_file}\nhistory {r.history_file}'
-        + (f'\nconfirmation bag {r.record_path}' if r.record_path else '')
-        + (f'\nnote: {r.result.error_message}' if r.result.error_message else ''))
+        if have_best:   # cancelled or stopped: what was found so far
+            print(f'best so far {r.best_objective:.8g} at {best} ({r.evaluations} evaluations)\n'
+                  f'params {r.params_file}\nhistory {r.history_file}')
+        if interrupted:
+            return EXIT_INTERRUPTED
+        return {Result.RESULT_INCORRECT_STATE: EXIT_NOT_READY}.get(r.result.result, EXIT_FAILED)
+    print(f'\nbest objective {r.best_objective:.8g} at {best}'
+          + f'; confirmed (HIL) {r.confirmed_objective:.8g}\nparams {r.params_file}\nhistory {r.history_file}'
+          + (f'\nconfirmation bag {r.record_path}' if r.record_path else '')
+          + (f'\n{r.failed_evaluations} of {r.evaluations} evaluations failed'
+             if r.failed_evaluations else '')
+          + (f'\nnote: {r.result.error_message}' if r.result.error_message else ''))
     return 0
 
 
@@ -394,11 +417,12 @@ def _run_ros(args, names, lo, hi, logs) -> int:
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
 
     from ehss_lab import runtime
     from ehss_msgs.action import Tune
     started: list = []
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # SIGINT/TERM/HUP: KeyboardInterrupt
     node = Node('ehss_tune_cli')
     try:
         rigs = list(args.rigs) if isinstance(args.rigs, list) else []
@@ -421,7 +445,7 @@ def _run_ros(args, names, lo, hi, logs) -> int:
                   'in_process): set its parameter hil_rig to in_process, or stop it and run this again',
                   file=sys.stderr)
             return 2
-        return _report(_send(node, ac, _goal(args, names, lo, hi, logs, rigs), args))
+        return _report(*_send(node, ac, _goal(args, names, lo, hi, logs, rigs), args))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -8,7 +8,9 @@
 
 Exit codes: 0 after a clean stop (SIGINT, SIGTERM, the node's own end), 2 for bad start-up input (a
 parameter out of range, of the wrong type, refused by the node, a params file that does not parse, a
-file the node cannot open) with one line ``<name>: <reason>`` on stderr and no traceback, 1 for an
+file the node cannot open) with one line ``<name>: <reason>`` on stderr and no traceback (any other
+exception while the node is built: also 2, ``<name>: cannot start: <type>: <reason>`` and then its
+traceback), 1 for an
 unexpected error (with its traceback: that is a bug), or the code the spin function returns (e.g. 3: a
 reader that finished on damaged input). rclpy turns SIGINT into ``KeyboardInterrupt`` and
 SIGTERM into a context shutdown; both end the spin function (hand-written loops must check
@@ -195,10 +197,13 @@ def _init(name: str, argv: list[str], own_signals: bool = False) -> str:
 
 
 def _install_signals(get_node: Callable[[], object], on_signal: Callable[[object], None] | None) -> None:
-    """SIGINT/SIGTERM -> ``on_signal(node)`` (nothing to do without one: rclpy's handlers stay)."""
+    """SIGINT/SIGTERM/SIGHUP -> ``on_signal(node)``; without one, rclpy's SIGINT/SIGTERM handlers stay and
+    SIGHUP (a closed terminal, a supervisor) is turned into SIGTERM, so every stop is a clean one."""
+    import os
     import signal
 
     if on_signal is None:
+        signal.signal(signal.SIGHUP, lambda _s, _f: os.kill(os.getpid(), signal.SIGTERM))
         return
 
     def handler(signum, _frame) -> None:
@@ -206,7 +211,7 @@ def _install_signals(get_node: Callable[[], object], on_signal: Callable[[object
         if node is None:
             raise KeyboardInterrupt
         on_signal(node)
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, handler)
 
 
@@ -221,6 +226,29 @@ def _finish(name: str, node, summary) -> None:
         if s is not None:
             print_summary(name, s, getattr(node, 'summary_path', '') or None)
     node.destroy_node()
+
+
+def _construct(name: str, factory: Callable[[], object]) -> tuple[object | None, int]:
+    """(node, 0), or (None, exit code) with the reason said: any exception while the node is built is
+    bad start-up input (exit 2); a stop signal meanwhile is a clean stop (0)."""
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        return factory(), EXIT_OK
+    except (ValueError, OSError, ParameterException) as exc:
+        print(f'{name}: {exc}', file=sys.stderr, flush=True)
+        return None, EXIT_BAD_INPUT
+    except ExternalShutdownException:
+        return None, EXIT_OK
+    except Exception as exc:  # noqa: BLE001 - any construction error is bad start-up input, said
+        import traceback
+        if not rclpy.ok():   # SIGINT/SIGTERM during construction: a stop, not a failure
+            return None, EXIT_OK
+        print(f'{name}: cannot start: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
+        traceback.print_exc(file=sys.stderr)
+        return None, EXIT_BAD_INPUT
 
 
 def run_node(name: str, factory: Callable[[], object], spin: Spin | None = None,
@@ -238,7 +266,6 @@ def run_node(name: str, factory: Callable[[], object], spin: Spin | None = None,
     the spin function winds down (e.g. a node that must restore other nodes over ROS first); ``spin``
     must then return soon after. A signal before the node exists ends the run at once."""
     import rclpy
-    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     argv = list(sys.argv if argv is None else argv)
@@ -250,11 +277,9 @@ def run_node(name: str, factory: Callable[[], object], spin: Spin | None = None,
     rc = None
     _install_signals(lambda: node, on_signal)
     try:
-        try:
-            node = factory()
-        except (ValueError, OSError, ParameterException) as exc:
-            print(f'{name}: {exc}', file=sys.stderr, flush=True)
-            return EXIT_BAD_INPUT
+        node, rc = _construct(name, factory)
+        if node is None:
+            return rc
         executor = (executor_factory or SingleThreadedExecutor)()
         nodes = tuple(getattr(node, 'nodes', (node,)))   # a composite (several nodes in one process)
         for n in nodes:

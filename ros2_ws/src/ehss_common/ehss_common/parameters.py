@@ -117,21 +117,29 @@ def watch(node: Node, table: ParamTable, on_change: Callable[[dict[str, object]]
     """Validate every run-time change with ``table`` (and ``extra``: a check that needs the node, e.g.
     loading a file) before rclpy stores it; after it is stored, call ``on_change({name: value})``.
 
-    The set is refused as a whole with the first reason found (``SetParametersResult.reason``)."""
+    The set is refused as a whole with the first reason found (``SetParametersResult.reason``). Total:
+    a check that raises refuses the set with the exception's text (never kills the node); a failing
+    ``on_change`` is logged as an error."""
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
-        changes = {p.name: p.value for p in params if p.name in table}
-        if not changes:
-            return SetParametersResult(successful=True)
-        reason = table.validate(changes, current_values(node, table))
-        if not reason and extra is not None:
-            reason = extra({k: coerce(table[k], v) for k, v in changes.items()}) or ''
-        return SetParametersResult(successful=not reason, reason=reason)
+        try:
+            changes = {p.name: p.value for p in params if p.name in table}
+            if not changes:
+                return SetParametersResult(successful=True)
+            reason = table.validate(changes, current_values(node, table))
+            if not reason and extra is not None:
+                reason = extra({k: coerce(table[k], v) for k, v in changes.items()}) or ''
+        except Exception as exc:  # noqa: BLE001 - a validator never throws
+            reason = f'parameters refused: {exc or type(exc).__name__}'
+        return SetParametersResult(successful=not reason, reason=str(reason))
 
     node.add_on_set_parameters_callback(on_set)
     if on_change is not None:
         def post_set(params: list[Parameter]) -> None:
             changed = {p.name: coerce(table[p.name], p.value) for p in params if p.name in table}
             if changed:
-                on_change(changed)
+                try:
+                    on_change(changed)
+                except Exception as exc:  # noqa: BLE001 - the node keeps running; the failure is said
+                    node.get_logger().error(f'applying {sorted(changed)} failed: {exc!r}')
         node.add_post_set_parameters_callback(post_set)

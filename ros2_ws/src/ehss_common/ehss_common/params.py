@@ -156,7 +156,20 @@ def coerce(spec: Spec, value: object) -> object:
 
 
 def check_value(spec: Spec, value: object) -> str:
-    """Reason why ``value`` is not acceptable for ``spec`` ('' when it is)."""
+    """Reason why ``value`` is not acceptable for ``spec`` ('' when it is). Total: a check that raises
+    gives its exception's text as the reason."""
+    try:
+        return _check_value(spec, value)
+    except Exception as exc:  # noqa: BLE001 - a validator never throws
+        return f'{spec.name}: value {_short(value)} refused: {exc or type(exc).__name__}'
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + '...'
+
+
+def _check_value(spec: Spec, value: object) -> str:
     value = coerce(spec, value)
     if spec.is_array:
         if not isinstance(value, list):
@@ -213,7 +226,14 @@ class ParamTable:
 
         All-or-nothing: the first problem found refuses the whole set. Names not in the table are ignored
         (``use_sim_time`` and other parameters rclpy declares). Read-only parameters may only be given at
-        start-up (``startup=True``). The cross-field hook sees the merged values."""
+        start-up (``startup=True``). The cross-field hook sees the merged values. Total: never raises."""
+        try:
+            return self._validate(changes, current, startup)
+        except Exception as exc:  # noqa: BLE001 - a validator never throws
+            return f'parameters refused: {exc or type(exc).__name__}'
+
+    def _validate(self, changes: Mapping[str, object], current: Mapping[str, object] | None,
+                  startup: bool) -> str:
         for name, value in changes.items():
             spec = self.specs.get(name)
             if spec is None:

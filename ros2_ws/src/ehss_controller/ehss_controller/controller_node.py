@@ -43,6 +43,7 @@ from ehss_common.qos import lab_qos_from, lab_sub_qos_from, latched_qos
 from ehss_common.rcl import RawPublisher, WaitSet
 from ehss_common.realtime import JitLedger, apply_settings, freeze_heap
 from ehss_common.stats import Ring
+from ehss_common.throttle import Throttle
 from ehss_msgs.msg import ControllerState, PlantState, Reference, ValveCommand
 
 from . import laws
@@ -101,6 +102,7 @@ class ControllerNode(Node):
         self.pub_ready = self.create_publisher(DiagnosticStatus, 'ready', latched_qos())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_jumps = self._diag_held = 0
+        self._held_log = Throttle()   # a held state can repeat every tick: first 5, then 1 line a second
         self.sub_state = None if composed else self.create_subscription(
             PlantState, 'plant_state', self._on_state_bytes, lab_sub_qos_from(cfg), raw=True)
         self.srv_reset = self.create_service(Trigger, 'ehss_controller/reset', self._on_reset)
@@ -197,9 +199,10 @@ class ControllerNode(Node):
             cst = wire.controller_state_layout(s.law, names).pack(sec, nsec, step, e1, e2, e3, s.u,
                                                                   s.u_unlimited, s.u != s.u_unlimited, *est)
             return ref, cst
-        if s.status != REPEATED and (s.held <= 5 or s.held % 1000 == 0):
+        note = self._held_log() if s.status != REPEATED else None
+        if note is not None:
             why = 'non-finite measurement' if s.status == HELD_INPUT else 'law output or state not finite'
-            self.get_logger().warning(f'step {step}: {why}; holding u = {s.u:.6g} A (#{s.held})')
+            self.get_logger().warning(f'step {step}: {why}; holding u = {s.u:.6g} A (#{s.held}){note}')
         return None
 
     def publish_after(self, after) -> None:

@@ -12,18 +12,16 @@ from ehss_common.params import ParamTable, Spec
 from ehss_common.qos import QOS_SPECS
 
 from . import laws
-from .reference import DEFAULT_REFERENCE, ReferenceSpec, evaluate_one
+from .reference import DEFAULT_REFERENCE, problem
 
 LAW_CHOICES: tuple[str, ...] = tuple(sorted(laws.LAW_IDS, key=laws.LAW_IDS.get))
 
 
 def _check_reference(value: object) -> str | None:
-    """A reference spec must parse and evaluate (a CSV file is loaded here, so a missing one is refused)."""
-    try:
-        evaluate_one(ReferenceSpec.parse(str(value)), 0.0)
-    except (ValueError, OSError) as exc:
-        return f'bad reference {value!r}: {exc}'
-    return None
+    """A reference spec must parse, load (a CSV file is loaded here, so a missing one is refused) and stay
+    finite and inside ``reference.ENVELOPE`` with its derivatives at every time (total: never raises)."""
+    why = problem(value)
+    return f'bad reference {value!r}: {why}' if why else None
 
 
 def _check_gain(law: str, name: str, value: object) -> str | None:

@@ -19,6 +19,14 @@ name            args (defaults)                             r(t)
 
 The step's derivatives are zero (the Dirac at t0 is not representable); ``smooth_step`` is the profile
 to use when a controller should see a reference whose derivatives up to r_dddot are continuous.
+
+Envelope: a spec is accepted only when r and its three derivatives are finite and inside
+``ENVELOPE`` at every time (bounds of the analytic peaks, so for any episode length; a CSV profile is
+sampled between and at its rows when ``problem`` loads it): |r| <= 10 m (the plant's position envelope,
+its ``init_position`` range), |r_dot| <= 100 m/s (about 10x the cylinder's top speed at the valve's
+rated current and full supply pressure, ~9 m/s), |r_ddot| <= 1e6 m/s^2, |r_dddot| <= 1e10 m/s^3 (a sine
+of 0.01 m at the 1 kHz loop's Nyquist frequency stays inside). ``problem(text)`` is the total check
+every validator uses: a reason string or '', never an exception.
 """
 from __future__ import annotations
 
@@ -27,6 +35,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+#: bounds of |r| [m], |r_dot| [m/s], |r_ddot| [m/s^2], |r_dddot| [m/s^3] over the whole profile
+ENVELOPE: tuple[float, float, float, float] = (10.0, 100.0, 1e6, 1e10)
+_UNITS = ('m', 'm/s', 'm/s^2', 'm/s^3')
+_NAMES = ('r', 'r_dot', 'r_ddot', 'r_dddot')
+#: max of |s| and its first three derivatives of the 7th-order smoothstep on [0, 1]
+_SMOOTHSTEP_PEAKS = (1.0, 2.1875, 7.513188404391613, 52.5)
 
 PROFILES = ('step', 'smooth_step', 'sine', 'multisine', 'chirp', 'csv')
 
@@ -58,6 +73,10 @@ class ReferenceSpec:
                              f'known: {sorted(known)}')
         if self.name == 'csv' and not self.args.get('path'):
             raise ValueError("profile 'csv' needs a path (csv:/path/file.csv)")
+        self._check_values()
+
+    def _check_values(self) -> None:
+        """Finite arguments, positive times, and (analytic profiles) inside ``ENVELOPE``; ValueError."""
         for k, v in self.full_args().items():
             if k in ('path', 'omegas', 'column'):
                 continue
@@ -67,6 +86,14 @@ class ReferenceSpec:
             raise ValueError('smooth_step rise time must be > 0')
         if self.name == 'chirp' and float(self.full_args()['T']) <= 0.0:
             raise ValueError('chirp duration T must be > 0')
+        if self.name == 'multisine':
+            _check_omegas(self.full_args()['omegas'])
+        if self.name == 'csv' and int(self.full_args()['column']) < 1:
+            raise ValueError('csv column must be >= 1 (column 0 is the time)')
+        if self.name != 'csv':
+            reason = envelope_reason(peaks(self))
+            if reason:
+                raise ValueError(f'{self.name}: {reason}')
 
     def full_args(self) -> dict:
         """Arguments with defaults filled in."""
@@ -114,6 +141,76 @@ def _csv_args(rest: str) -> dict:
             raise ValueError(f"profile 'csv' has no argument {k!r}; known: ['path', 'column']")
         args[k] = v if k == 'path' else int(v)
     return args
+
+
+def _check_omegas(omegas) -> None:
+    if not isinstance(omegas, tuple | list) or not omegas:
+        raise ValueError('multisine needs at least one frequency (omegas, e.g. 1;2;3)')
+    if not all(math.isfinite(float(w)) for w in omegas):
+        raise ValueError(f'multisine omegas {";".join(str(w) for w in omegas)} are not all finite')
+
+
+def peaks(spec: ReferenceSpec) -> tuple[float, float, float, float]:
+    """Upper bounds of |r|, |r_dot|, |r_ddot|, |r_dddot| over all t (m, m/s, m/s^2, m/s^3; inf when a
+    bound overflows). Analytic for every profile but csv (sampled: loads the file)."""
+    a = spec.full_args()
+    with np.errstate(all='ignore'):
+        if spec.name == 'csv':
+            spline, t0, t1 = _csv_spline(a)
+            n = int(min(max(20 * len(spline.x), 2000), 1_000_000))
+            t = np.unique(np.concatenate([np.linspace(t0, t1, n), spline.x]))
+            return tuple(float(np.max(np.abs(spline(t, j)))) for j in range(4))
+        amp = abs(np.float64(a['amplitude']))
+        if spec.name == 'step':
+            out = [amp, 0.0, 0.0, 0.0]
+        elif spec.name == 'smooth_step':
+            rise = np.float64(a['rise'])
+            out = [amp * _SMOOTHSTEP_PEAKS[j] / rise ** j for j in range(4)]
+        elif spec.name == 'sine':
+            w = abs(np.float64(a['omega']))
+            out = [amp * w ** j for j in range(4)]
+        elif spec.name == 'multisine':
+            w = np.abs(np.asarray(a['omegas'], dtype=np.float64))
+            out = [amp * np.sum(w ** j) for j in range(4)]
+        else:  # chirp
+            f0, f1, T = np.float64(a['f0']), np.float64(a['f1']), np.float64(a['T'])
+            p1 = 2 * np.pi * max(abs(f0), abs(f1))
+            p2 = 2 * np.pi * abs(f1 - f0) / T
+            out = [amp, amp * p1, amp * (p1 ** 2 + p2), amp * (p1 ** 3 + 3 * p1 * p2)]
+    return tuple(float(v) if np.isfinite(v) else math.inf for v in out)
+
+
+def envelope_reason(bounds) -> str:
+    """Why peak values ``bounds`` (|r| .. |r_dddot|) leave ``ENVELOPE`` ('' when they stay inside)."""
+    for j, (v, lim) in enumerate(zip(bounds, ENVELOPE, strict=True)):
+        if not math.isfinite(v):
+            return f'{_NAMES[j]} is not finite (overflows) for these arguments'
+        if v > lim:
+            return (f'|{_NAMES[j]}| reaches {v:.4g} {_UNITS[j]}, above the envelope {lim:g} '
+                    f'{_UNITS[j]} (|r| <= {ENVELOPE[0]:g} m, |r_dot| <= {ENVELOPE[1]:g} m/s, '
+                    f'|r_ddot| <= {ENVELOPE[2]:g} m/s^2, |r_dddot| <= {ENVELOPE[3]:g} m/s^3)')
+    return ''
+
+
+def problem(spec) -> str:
+    """Why a reference spec (text or ``ReferenceSpec``) cannot be run ('' when it can): it must parse,
+    its file (csv) load, and r and its derivatives stay finite and inside ``ENVELOPE`` at every time.
+    Total: any input gives a reason or '', never an exception."""
+    try:
+        if not isinstance(spec, ReferenceSpec):
+            if not isinstance(spec, str):
+                return f'a reference spec must be a string, got {type(spec).__name__}'
+            spec = ReferenceSpec.parse(spec)
+        if spec.name == 'csv':
+            reason = envelope_reason(peaks(spec))
+            if reason:
+                return f'csv {spec.full_args()["path"]}: {reason}'
+        v = evaluate(spec, np.zeros(1))
+        if not np.all(np.isfinite(v)):
+            return 'the profile is not finite at t = 0'
+    except Exception as exc:  # noqa: BLE001 - total by contract: every failure is a reason
+        return str(exc) or type(exc).__name__
+    return ''
 
 
 def _profile_args(name: str, rest: str, text: str) -> dict:
@@ -227,12 +324,16 @@ def _chirp(a: dict, t: np.ndarray, out: np.ndarray) -> None:
     out[:, t < 0.0] = 0.0
 
 
-def _csv(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+def _csv_spline(a: dict):
     path = Path(str(a['path']))
     key = (str(a['path']), int(a['column']), path.stat().st_mtime if path.exists() else 0.0)
     if key not in _CSV_CACHE:
         _CSV_CACHE[key] = _load_csv(str(a['path']), int(a['column']))
-    spline, t_first, t_last = _CSV_CACHE[key]
+    return _CSV_CACHE[key]
+
+
+def _csv(a: dict, t: np.ndarray, out: np.ndarray) -> None:
+    spline, t_first, t_last = _csv_spline(a)
     tc = np.clip(t, t_first, t_last)
     inside = (t >= t_first) & (t <= t_last)
     out[0] = spline(tc)

@@ -109,7 +109,10 @@ class Orchestrator:
 
         self.ns = namespace
         self.context = rclpy.Context()
-        rclpy.init(args=[], context=self.context)  # not sys.argv (a NAME:=VALUE flag is no remap)
+        from rclpy.signals import SignalHandlerOptions
+        # not sys.argv (a NAME:=VALUE flag is no remap); no rclpy signal handlers: SIGINT/SIGTERM/SIGHUP
+        # raise KeyboardInterrupt (tools/ehss main), so the caller's clean-up runs with ROS still up
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(node_name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)

@@ -371,7 +371,10 @@ class Rig:
         import rclpy
 
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        from rclpy.signals import SignalHandlerOptions
+        # no rclpy signal handlers: SIGINT/SIGTERM/SIGHUP raise KeyboardInterrupt (tools/ehss main), so the
+        # caller's clean-up runs with ROS still up (rclpy's would shut the context down first)
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.evaluators: dict[tuple, object] = {}
 
     def episode(self, key: str, law: str, gains: dict, duration: float, bag: Path) -> dict:

@@ -245,18 +245,15 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
 
 
 # ------------------------------------------------------------------------------------ processes
-def _sigint_default() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 class ManagedProcess:
     """A child process with its output in a log file, a bounded lifetime and an escalating stop.
 
     ``stop()`` sends SIGINT, then SIGTERM, then SIGKILL, waiting ``grace`` seconds after each. With a
     ``lifetime`` [s], a watchdog kills the process when it runs longer, so a hung node never outlives its
     run. The child gets its own session (a Ctrl-C at the terminal reaches only the parent, which stops the
-    children in order), and SIGINT back at its default when this process ignores it (a shell's background
-    job does), or rclpy would never see the SIGINT that ``stop()`` sends.
+    children in order), SIGINT back at its default when this process ignores it (a shell's background
+    job does), or rclpy would never see the SIGINT that ``stop()`` sends, and the kernel's parent-death
+    signal (SIGTERM when this process dies, even by SIGKILL: ``ehss_common.containment``).
     """
 
     def __init__(self, argv: Sequence[str], env: dict[str, str] | None, log_path: Path | str,
@@ -266,10 +263,9 @@ class ManagedProcess:
         self.log_path = Path(log_path)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        preexec = _sigint_default if signal.getsignal(signal.SIGINT) == signal.SIG_IGN else None
-        self.proc = subprocess.Popen(self.argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True,
-                                     preexec_fn=preexec)
+        from ehss_common import containment
+        self.proc = containment.popen(self.argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
         self.pid = self.proc.pid
         self.killed_by_watchdog = False
         self._timer = None

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ehss_common import containment
+
 
 def executable(install: Path, exe: str) -> Path:
     """``install/ehss_live/lib/ehss_live/<exe>`` (the ``ros2 run ehss_live <exe>`` layout)."""
@@ -43,8 +45,8 @@ def start_bridge(install: Path, log: Path, env: dict[str, str] | None = None, *,
         argv += ['-p', f'rate:={float(rate)}']
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, 'wb') as out:
-        proc = subprocess.Popen(argv, env=env or dict(os.environ), stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = containment.popen(argv, env=env or dict(os.environ), stdout=out, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, start_new_session=True)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         for line in log.read_text(errors='replace').splitlines():
@@ -64,6 +66,6 @@ def start_viewer(install: Path, url: str, seconds: float, log: Path,
     """Start ``live_client`` on ``url`` for ``seconds`` (it prints its counts as one JSON line)."""
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, 'wb') as out:
-        return subprocess.Popen([str(executable(install, 'live_client')), '--url', url, '--seconds',
-                                 str(float(seconds))], env=env or dict(os.environ), stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        return containment.popen([str(executable(install, 'live_client')), '--url', url, '--seconds',
+                                  str(float(seconds))], env=env or dict(os.environ), stdout=out,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)

@@ -208,6 +208,11 @@ def _cross(values) -> str:
     pd = values['Ps'] - values['Pr']
     if abs(values['init_pressure']) >= pd:
         return f'|init_pressure| must be below Pd = {pd} Pa'
+    wd, age, dt = values.get('watchdog_timeout'), values.get('max_command_age'), values['dt']
+    if wd is not None and age is not None and 0.0 < wd < (age + 1) * dt:
+        return (f'watchdog_timeout {wd:g} s is shorter than (max_command_age + 1) ticks = {age + 1} x '
+                f'{dt:g} s = {(age + 1) * dt:g} s: an answer the plant still applies could arrive after the '
+                'valve closed, so the valve would close on every late tick (0 = off)')
     return ''
 
 

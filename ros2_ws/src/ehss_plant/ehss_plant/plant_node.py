@@ -44,6 +44,7 @@ from ehss_common.qos import lab_qos_from, lab_sub_qos_from, latched_qos
 from ehss_common.rcl import RawPublisher, WaitSet
 from ehss_common.realtime import JitLedger, apply_settings, freeze_heap, sleep_until
 from ehss_common.stats import Ring
+from ehss_common.throttle import Throttle
 from ehss_msgs.msg import PlantState, Result, ValveCommand
 from ehss_msgs.srv import GetPlantState, ResetPlant, SetPlantState, StepPlant
 
@@ -206,23 +207,34 @@ class PlantNode(Node):
         if not good:
             self._log_bad(step, u)
         elif was_closed and not s.watchdog_closed and s.c['watchdog_trips'] > 0:
-            self.get_logger().info(f'commands resumed: valve reopened by the answer to step {step} at step '
-                                   f'{s.k} ({s.k - step} ticks old, u = {u:.6g} A)')
+            note = self._throttle('resumed')
+            if note is not None:
+                self.get_logger().info(f'commands resumed: valve reopened by the answer to step {step} at '
+                                       f'step {s.k} ({s.k - step} ticks old, u = {u:.6g} A){note}')
+
+    def _throttle(self, key: str) -> str | None:
+        """One ``Throttle`` per repeated message (first 5, then one line a second with a count)."""
+        t = self.__dict__.setdefault('_throttles', {}).get(key)
+        if t is None:
+            t = self._throttles[key] = Throttle()
+        return t()
 
     def _log_bad(self, step: int, u: float) -> None:
         n = self.session.c['bad_commands']
-        if n <= 5 or n % 1000 == 0:
+        note = self._throttle('bad')
+        if note is not None:
             self.get_logger().warning(f'bad command {u!r} for step {step} rejected '
-                                      f'(#{n}; holding {self.session.u_good})')
+                                      f'(#{n}; holding {self.session.u_good}){note}')
 
     def _log_refused(self, kind: str, step: int) -> None:
         s = self.session
         n = s.c['refused_commands']
-        if n <= 5 or n % 1000 == 0:
+        note = self._throttle('refused')
+        if note is not None:
             age = (f'{step - s.k} ticks ahead' if kind == FUTURE else
                    f'{s.k - step} ticks old, max_command_age = {s.max_command_age}')
             self.get_logger().warning(f'refused {kind} command for step {step} at step {s.k} ({age}): not '
-                                      f'applied (#{n}; holding {s.u_good})')
+                                      f'applied (#{n}; holding {s.u_good}){note}')
 
     # ------------------------------------------------------------------ services
     @staticmethod
@@ -551,9 +563,10 @@ class PlantNode(Node):
         action = self._cfg['lockstep_on_timeout']
         k = s.k
         n = s.ls_timeout(action)
-        if n <= 5 or n % 100 == 0:
+        note = self._throttle('lockstep_timeout')
+        if note is not None:
             self.get_logger().warning(f'lockstep: no command for step {k} within '
-                                      f'{self._cfg["lockstep_timeout"]} s (#{n}; {action})')
+                                      f'{self._cfg["lockstep_timeout"]} s (#{n}; {action}){note}')
         if action == 'hold':
             self._after_answer()
         else:
@@ -748,7 +761,10 @@ class RealtimeLoop:
         for ext in node.extensions:
             ext.after_tick()
         if s.c['watchdog_trips'] != trips:
-            node.get_logger().warning(f'no good command for {s.watchdog_timeout} s: valve closed (u = 0)')
+            note = node._throttle('watchdog')
+            if note is not None:
+                node.get_logger().warning(f'no good command for {s.watchdog_timeout} s: valve closed (u = 0) '
+                                          f'(#{s.c["watchdog_trips"]}){note}')
         sample, sec, nsec = node.publish_state()
         s.rt_published()
         if node._answer is not None:

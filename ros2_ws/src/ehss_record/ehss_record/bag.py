@@ -461,6 +461,8 @@ class BagWriter:
         try:
             self._prepare_folder(overwrite)
             self._file = open(self.mcap_path, 'wb')  # noqa: SIM115 - closed in close()
+            st = os.fstat(self._file.fileno())
+            self._identity = (st.st_dev, st.st_ino)
         except OSError as exc:
             raise _os_error(exc, 'creating', self.mcap_path) from exc
         self.compression = compression
@@ -473,6 +475,19 @@ class BagWriter:
             self.write_metadata()
         except OSError as exc:
             raise _os_error(exc, 'writing', self.mcap_path) from exc
+
+    def taken_over(self) -> str:
+        """Why the file this writer writes is no longer the bag at ``mcap_path`` ('' while it is): removed
+        or replaced by another process (e.g. a second writer with ``overwrite``), so what is written is
+        lost."""
+        try:
+            st = os.stat(self.mcap_path)
+        except OSError:
+            return f'{self.mcap_path} was removed while this writer wrote it'
+        if (st.st_dev, st.st_ino) != self._identity:
+            return (f'{self.mcap_path} was replaced by another file while this writer wrote it (another '
+                    'recorder on the same output?): what this one wrote is lost')
+        return ''
 
     def _prepare_folder(self, overwrite: bool) -> None:
         """Create the bag folder; an existing non-empty one only with ``overwrite`` (our two files go)."""

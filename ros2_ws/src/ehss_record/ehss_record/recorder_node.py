@@ -41,6 +41,9 @@ __all__ = ['LAB_TOPICS', 'PLANT_PARAMS_KEY', 'RUN_TOPICS', 'BagRecorder', 'Recor
            'plant_params_json', 'step_of']
 
 #: types of the lab's topics (used before a publisher tells the graph its type)
+#: exit code of a recording that holds no message (docs/reliability.md, "Exit and result codes")
+EXIT_NOTHING_RECORDED = 4
+
 LAB_TYPES = {
     'joint_states': 'sensor_msgs/msg/JointState',
     'plant_state': 'ehss_msgs/msg/PlantState',
@@ -332,10 +335,13 @@ class BagRecorder:
         s = self.summary()
         self.writer.custom_data['ehss.recorder'] = json.dumps(
             {k: v for k, v in s.items() if k != 'path'}, sort_keys=True)
+        taken = self.writer.taken_over()
         try:
             self.writer.close()
         except BagError as exc:
             s['error'] = s['error'] or str(exc)
+        if taken:
+            s['error'] = s['error'] or taken
         return s
 
 
@@ -415,6 +421,13 @@ class RecorderNode(Node):
         self.cfg = p
         self.stop: list[str] = []
         self.loop: _Loop | None = None
+        from ehss_common.locks import Claim, ClaimError
+        where = str(Path(p['output']).expanduser().resolve())
+        try:   # one recorder per output folder: a second one would delete the first one's bag
+            self.claim = Claim.take('bag', where, f'recorder {self.get_fully_qualified_name()}')
+        except ClaimError as exc:
+            self.destroy_node()
+            raise StartupError(f'output {where} is being written: {exc}') from None
         try:
             self.rec = BagRecorder(
                 self, p['output'], p['topics'], all_topics=p['all_topics'], compression=p['compression'],
@@ -424,6 +437,7 @@ class RecorderNode(Node):
                 use_node_clock=self.get_parameter('use_sim_time').value, expect=p['expect'],
                 callback_group=_TakenByTheLoop() if p['executor'] == 'drain' else None)
         except BagError as exc:  # e.g. an output folder that cannot be created: bad start-up input
+            self.claim.release()
             raise StartupError(str(exc)) from None
 
     def _on_change(self, changed: dict[str, Any]) -> None:
@@ -436,8 +450,9 @@ class RecorderNode(Node):
         self.stop.append(why)
 
     def run(self, executor: Any) -> int:
-        """Record until SIGINT/SIGTERM, ``duration`` or a write error, drain, finalise; the exit code
-        (1 after a write error)."""
+        """Record until SIGINT/SIGTERM/SIGHUP, ``duration`` or a write error, drain, finalise; the exit
+        code: 0, 1 after a write error or when another process took the bag file, 4 when no message was
+        recorded (said on stderr)."""
         _lower_priority(self, self.cfg['nice'])
         rec = self.rec
         self.get_logger().info(f'recording {sorted(rec.wanted)} to {rec.path}')
@@ -447,8 +462,17 @@ class RecorderNode(Node):
             self._record()
         finally:
             s = rec.close()
+            self.claim.release()
             print(json.dumps({'recorder': s}), flush=True)
-        return 1 if s['error'] else 0
+        if s['error']:
+            print(f'ehss_recorder: {s["error"]}', file=sys.stderr, flush=True)
+            return 1
+        if not s['messages']:
+            print(f'ehss_recorder: recorded no messages in {s["wall_time"]:g} s (topics '
+                  f'{sorted(rec.wanted) or "all"}: no publisher, or a wrong namespace?)', file=sys.stderr,
+                  flush=True)
+            return EXIT_NOTHING_RECORDED
+        return 0
 
     def _record(self) -> None:
         """The recording loop: take messages, poll the graph every 0.1 s, say "ready" once every expected
@@ -470,8 +494,8 @@ class RecorderNode(Node):
                     ready.check(now)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        if self.context.ok():
-            rec.drain(loop.once)
+        if self.context.ok():   # after a signal at most 1 s (the process must end soon), else 3 s
+            rec.drain(loop.once, limit=1.0 if self.stop else 3.0)
 
 
 class _ReadyNote:

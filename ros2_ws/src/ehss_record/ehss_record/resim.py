@@ -37,6 +37,7 @@ class ResimResult:
     steps: int                          #: ticks re-simulated
     first_step: int
     missing_commands: int               #: steps without a recorded command (held the previous one)
+    cut_states: int = 0                 #: states of a cut bag past its last readable command (left out)
     max_abs: dict[str, float] = field(default_factory=dict)   #: per state, largest |sim - recorded|
     max_rel: dict[str, float] = field(default_factory=dict)   #: the same / max |recorded|
     at_step: dict[str, int] = field(default_factory=dict)     #: step of the largest deviation
@@ -181,6 +182,14 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
     run = load_run(path, namespace)
     report = run.pop('report')
     rec, k, idx, nonfinite_from = _recorded_states(path, run)
+    cut = 0
+    if report.warning() and command_source == 'valve_command' and run['vc_step'].size:
+        # a cut or damaged bag loses its last chunk(s): states past the last command read are not a
+        # deviation of the model but a cut (state k+1 needs command k); compare only up to there
+        keep = int(np.sum(k <= int(run['vc_step'].max()) + 1))
+        if 2 <= keep < k.size:
+            cut = int(k.size - keep)
+            rec, k, idx = rec[:keep], k[:keep], idx[:keep]
     k0, n = int(k[0]), int(k.size - 1)
     U, missing = _commands(run, idx, k0, n, params, command_source)
     streams = draw_streams(params, n, params.seed, start=k0)
@@ -189,7 +198,7 @@ def resimulate(path: str | os.PathLike, params: Any = None, *, namespace: str | 
     scale = np.maximum(np.max(np.abs(rec), axis=0), 1e-300)
     res = ResimResult(steps=n, first_step=k0, missing_commands=missing, params_source=source,
                       command_source=command_source, nonfinite_from_step=nonfinite_from,
-                      bag=report.to_dict(), bag_warning=report.warning())
+                      bag=report.to_dict(), bag_warning=report.warning(), cut_states=cut)
     for j, name in enumerate(STATE_FIELDS):
         i = int(np.argmax(dev[:, j]))
         res.max_abs[name] = float(dev[i, j])

@@ -41,7 +41,7 @@ from ehss_msgs.msg import ControllerState, PlantState, Reference, Result, ValveC
 from ehss_msgs.srv import ResetPlant
 
 from .episodes import Cancelled, EpisodeError, EpisodeSpec
-from .rigs import EpisodePlan, RigError, RigProgress, normalise_namespace, open_episode_bag
+from .rigs import EpisodePlan, RigError, RigProgress, RigUnusable, normalise_namespace, open_episode_bag
 
 __all__ = ['Rig', 'HilEvaluator', 'MAX_ATTEMPTS']
 
@@ -526,7 +526,7 @@ class HilEvaluator:
     def __init__(self, names: Sequence[str], spec: EpisodeSpec, *, rigs: Sequence[str] = ('/ehss',),
                  context=None, timeout: float = 10.0, step_timeout: float = 0.02,
                  cancel: Callable[[], bool] | None = None, max_steps: int | None = None,
-                 in_process: bool = False) -> None:
+                 in_process: bool = False, holder: str = 'ehss_tuner') -> None:
         if not rigs:
             raise ValueError('no rigs given')
         spaces = [normalise_namespace(r) for r in rigs]
@@ -551,29 +551,57 @@ class HilEvaluator:
         self.rows: list[dict] = []  # the last batch's episodes (metrics, rig, steps, wall_time, lockstep_s)
         self.batch_done = 0      # candidates of the running batch finished
         self.batch_size = 0
+        self._claims: dict = {}  # rig name -> ehss_common.locks.Claim while open
+        self.holder = holder     # who claims the rigs (said to a second client)
 
     # ----------------------------------------------------------------- run set-up / tear-down
     def open(self, laws_used: Sequence[str] | None = None, wait: float = 5.0) -> None:
-        """Check the rigs, compare their plant parameters and snapshot them; RigError if none answers."""
+        """Claim the rigs, check them, compare their plant parameters and snapshot them; RigUnusable if
+        none can run an episode (claimed by another HIL client, not answering, plant not in lockstep)."""
         laws_used = list(laws_used or [self.spec.law])
         ready, params = [], {}
         for rig in self.rigs:
-            why = rig.not_ready(timeout=wait)
+            why = self._claim(rig) or rig.not_ready(timeout=wait)
             if why:
                 self._mark_dead(rig, why)
                 continue
             try:
-                params[rig.name] = rig.plant_parameters()
+                pp = rig.plant_parameters()
+                if pp.get('mode') != 'lockstep':
+                    self._mark_dead(rig, f"plant mode on {rig.name} is {pp.get('mode')!r}; HIL episodes need "
+                                         'mode:=lockstep (restart the plant with -p mode:=lockstep)')
+                    continue
+                params[rig.name] = pp
                 rig.take_snapshot(laws_used)
                 ready.append(rig)
             except EpisodeError as exc:
                 self._mark_dead(rig, str(exc))
         if not ready:
-            raise RigError('no rig answers: ' + '; '.join(f'{ns}: {why}' for ns, why in self.lost))
+            self._release_claims()
+            raise RigUnusable('no rig can run an episode: '
+                              + '; '.join(f'{ns}: {why}' for ns, why in self.lost))
         why = _plant_mismatch(params)
         if why:
             self.close()
             raise EpisodeError(why)
+
+    def _claim(self, rig) -> str:
+        """Claim ``rig`` for this run ('' when done, else who holds it): one HIL client per rig at a time
+        (``ehss_common.locks``: released when this process ends, however it ends)."""
+        from ehss_common.locks import Claim, ClaimError, domain_key
+        try:
+            self._claims[rig.name] = Claim.take('rig', domain_key(rig.name),
+                                                f'a HIL run of {self.holder}')
+        except ClaimError as exc:
+            return f'{exc}: another tuner (or HIL client) is driving this rig'
+        except OSError as exc:
+            return f'cannot claim rig {rig.name}: {exc}'
+        return ''
+
+    def _release_claims(self) -> None:
+        for claim in self._claims.values():
+            claim.release()
+        self._claims = {}
 
     def close(self) -> str:
         """Restore every rig's snapshot and destroy the clients; returns the restore problems ('' if none)."""
@@ -584,6 +612,7 @@ class HilEvaluator:
                 problems.append(f'{rig.name}: {why}')
             rig.close()
         self.rigs = []
+        self._release_claims()
         return ('could not restore ' + '; '.join(problems)) if problems else ''
 
     def __enter__(self) -> HilEvaluator:

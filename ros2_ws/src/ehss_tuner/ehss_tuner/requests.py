@@ -17,8 +17,6 @@ import math
 import re
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from .abc import ABC
 from .episodes import validate_gains
 from .evaluators import reference_text
@@ -125,13 +123,14 @@ def _reference(name: str, args) -> str:
         raise BadValue(f'reference text of {len(name)} characters (limit {MAX_REFERENCE_CHARS})')
     if len(args) > MAX_REFERENCE_ARGS:
         raise BadValue(f'{len(args)} reference_args (limit {MAX_REFERENCE_ARGS})')
+    from ehss_controller.reference import problem
     try:
         text = reference_text(name, [float(a) for a in args])
-        if text:  # evaluable here (a CSV profile must exist and parse)
-            from ehss_controller.reference import ReferenceSpec, evaluate
-            evaluate(ReferenceSpec.parse(text), np.zeros(1))
-    except (ValueError, OSError) as exc:
+    except Exception as exc:  # noqa: BLE001 - any failure of the text is a reason
         raise BadValue(f'bad reference: {exc}') from exc
+    why = problem(text) if text else ''   # finite, inside the envelope, its CSV loads
+    if why:
+        raise BadValue(f'bad reference {text!r}: {why}')
     if text.startswith('multisine') and text.count(';') + 1 > MAX_REFERENCE_ARGS:
         raise BadValue(f'multisine with more than {MAX_REFERENCE_ARGS} frequencies')
     return text
@@ -154,8 +153,26 @@ def _record_path(path: str) -> str:
     return str(p)
 
 
+def _total(check):
+    """Make a request check total: any exception but :class:`Refused` becomes :class:`BadValue` with its
+    text (a validator never crashes its caller)."""
+    import functools
+
+    @functools.wraps(check)
+    def wrapped(*args, **kwargs):
+        try:
+            return check(*args, **kwargs)
+        except Refused:
+            raise
+        except Exception as exc:  # noqa: BLE001 - total by contract
+            raise BadValue(f'bad request: {exc or type(exc).__name__}') from exc
+    return wrapped
+
+
+@_total
 def episode_plan(req, limits: Limits) -> EpisodePlan:
-    """Check a RunEpisode request (fields as attributes); raise :class:`Refused` with the reason."""
+    """Check a RunEpisode request (fields as attributes); raise :class:`Refused` with the reason (never
+    another exception)."""
     evaluator = _evaluator(req.evaluator, 'hil')
     controller = req.controller or ('backstepping' if evaluator == 'model' else '')
     names, values = list(req.gain_names), [float(v) for v in req.gain_values]
@@ -185,6 +202,7 @@ def _budget(colony: int, cycles: int) -> None:
         raise BadValue(f'max_cycles {cycles} is above the limit {MAX_CYCLES}')
 
 
+@_total
 def parse_rigs(rigs) -> list[str]:
     """Rig namespaces, normalised to '/a/b'; raise BadValue for an unusable one."""
     out = []
@@ -200,6 +218,7 @@ def parse_rigs(rigs) -> list[str]:
     return out
 
 
+@_total
 def tune_plan(goal, limits: Limits, default_output_dir: str) -> TunePlan:
     """Check a Tune goal (fields as attributes) and build its optimiser; raise :class:`Refused` with the
     reason.  The optimiser's own arguments (bounds finite and ordered, log_scale, colony >= 4, cycles >= 1,

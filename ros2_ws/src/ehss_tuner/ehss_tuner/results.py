@@ -38,14 +38,15 @@ def params_yaml(law: str, names: Sequence[str], values: Sequence[float], comment
 
 def write_results(out_dir: str | Path, result: ABCResult, law: str, names: Sequence[str],
                   comment: str = '') -> dict[str, Path]:
-    """``history.json``, ``history.csv`` and (when the best point is finite) ``params.yaml`` in ``out_dir``
-    (created); returns the paths written by name."""
+    """``history.json``, ``history.csv`` and (when the best point and its objective are finite)
+    ``params.yaml`` in ``out_dir`` (created); returns the paths written by name (no ``params`` key when
+    it was not written)."""
     out = Path(out_dir).expanduser()
     out.mkdir(parents=True, exist_ok=True)
     files = {'history_json': save_history(result, out / 'history.json', names),
              'history_csv': save_history(result, out / 'history.csv', names)}
-    if len(result.x) and all(math.isfinite(float(v)) for v in result.x):
-        p = out / 'params.yaml'
+    p = out / 'params.yaml'
+    if len(result.x) and all(math.isfinite(float(v)) for v in result.x) and math.isfinite(float(result.f)):
         p.write_text(params_yaml(law, names, [float(v) for v in result.x], comment=comment))
         files['params'] = p
     return files

@@ -16,12 +16,17 @@ from ehss_controller.objective import metrics
 
 from .episodes import EpisodeError, EpisodeSpec, episode_gains
 
-__all__ = ['RigError', 'normalise_namespace', 'RigProgress', 'EpisodePlan', 'EPISODE_BAG_TYPES',
+__all__ = ['RigError', 'RigUnusable', 'normalise_namespace', 'RigProgress', 'EpisodePlan', 'EPISODE_BAG_TYPES',
            'open_episode_bag']
 
 
 class RigError(EpisodeError):
     """The rig failed (a service missing or silent, no lockstep progress, lost samples), not the candidate."""
+
+
+class RigUnusable(RigError):
+    """No rig can run an episode, known before the first one (claimed by another client, not answering,
+    plant not in lockstep mode)."""
 
 
 def normalise_namespace(ns: str) -> str:

@@ -34,6 +34,7 @@ from rclpy.node import Node
 
 from ehss_common.node_main import run_node
 from ehss_common.parameters import declare, watch
+from ehss_common.throttle import Throttle
 from ehss_msgs.action import Tune
 from ehss_msgs.msg import Result
 from ehss_msgs.srv import RunEpisode
@@ -41,12 +42,19 @@ from ehss_msgs.srv import RunEpisode
 from .episodes import Cancelled, EpisodeError, EpisodeSpec, validate_gains
 from .evaluators import ModelEvaluator, metric_lists
 from .hil import HilEvaluator, Rig
+from .rigs import RigUnusable
 from .param_specs import TABLE, split_rigs
 from .requests import Limits, NotFound, Refused, TunePlan, Unsupported, episode_plan, parse_rigs, tune_plan
 from .results import record_model_episode, write_results
 
 
+class AllFailed(EpisodeError):
+    """Every episode of the first batch failed: the run stops (the reason says why)."""
+
+
 def _code(exc: Exception) -> int:
+    if isinstance(exc, RigUnusable):
+        return Result.RESULT_INCORRECT_STATE
     if isinstance(exc, Unsupported):
         return Result.RESULT_FEATURE_UNSUPPORTED
     if isinstance(exc, NotFound):
@@ -110,7 +118,8 @@ class TunerNode(Node):
                             timeout=float(self._p('episode_timeout')),
                             step_timeout=float(self._p('step_timeout')),
                             cancel=cancel or self.stopping.is_set,
-                            max_steps=int(self._p('max_episode_steps')), in_process=in_process)
+                            max_steps=int(self._p('max_episode_steps')), in_process=in_process,
+                            holder=f'tuner {self.get_fully_qualified_name()}')
 
     def _model_plant(self):
         """(PlantParams, where it came from) according to parameter model_plant."""
@@ -216,10 +225,11 @@ class TunerNode(Node):
         if self.stopping.is_set() or not self._busy.acquire(blocking=False):
             goal_handle.abort()
             return self._tune_result(Result.RESULT_INCORRECT_STATE, self._why_busy())
+        code = Result.RESULT_OPERATION_FAILED
         try:
             return TuneRun(self, goal_handle, plan).run()
         except (Refused, EpisodeError, ValueError, OSError) as exc:
-            why = str(exc) or type(exc).__name__
+            why, code = str(exc) or type(exc).__name__, _code(exc)
         except Exception as exc:  # noqa: BLE001 - an action answers every goal; the trace goes to the log
             self.get_logger().error(f'tune failed:\n{traceback.format_exc()}')
             why = f'{type(exc).__name__}: {exc}'
@@ -227,7 +237,7 @@ class TunerNode(Node):
             self._busy.release()
         self.get_logger().error(f'tune failed: {why}')
         goal_handle.abort()
-        return self._tune_result(Result.RESULT_OPERATION_FAILED, why)
+        return self._tune_result(code, why)
 
 
 class TuneRun:
@@ -240,6 +250,11 @@ class TuneRun:
         self.ev = None
         self._last_fb = 0.0
         self._lost_logged = 0
+        self.failed = 0                 # evaluations that failed (scored +inf)
+        self.last_error = ''
+        self.all_failed = ''             # why the run stopped early: the first batch failed entirely
+        self._batches = 0
+        self._fail_log = Throttle()
 
     def cancel(self) -> bool:
         return self.gh.is_cancel_requested or self.node.stopping.is_set()
@@ -255,6 +270,9 @@ class TuneRun:
             self.opt.run(self._scored, callback=self._cycle_done, cancel=self.cancel)
         except Cancelled:
             self.opt.stop('cancelled')
+        except AllFailed as exc:
+            self.opt.stop('every episode failed')
+            self.all_failed = str(exc)
         finally:
             cancelled = self.opt.stop_reason == 'cancelled'
             note = self.ev.close() or ''
@@ -266,7 +284,8 @@ class TuneRun:
             f'stop: {result.stop_reason}'))
         res = self._result(result, files, lost)
         notes = [note] if note else []
-        if p.evaluator == 'model' and not cancelled and node._p('confirm') and np.all(np.isfinite(result.x)):
+        if (p.evaluator == 'model' and not cancelled and node._p('confirm') and np.all(np.isfinite(result.x))
+                and math.isfinite(result.f)):
             notes += self._confirm(spec, result.x, out_dir, res)
         return self._finish(res, cancelled, notes, result)
 
@@ -291,8 +310,21 @@ class TuneRun:
 
     def _scored(self, X: np.ndarray) -> np.ndarray:
         vals = self.ev(X)
-        for err in getattr(self.ev, 'errors', None) or []:  # HIL: failed episodes score +inf
-            self.node.get_logger().warning(f'episode failed (scored +inf; tuning carries on): {err}')
+        errors = getattr(self.ev, 'errors', None) or []
+        self._batches += 1
+        if self._batches == 1 and len(errors) >= len(vals) > 0:
+            self.failed += len(errors)
+            self.last_error = str(errors[-1])
+            self._lost()
+            raise AllFailed(f'all {len(vals)} episodes of the first batch failed, the run was stopped; '
+                            f'last: {errors[-1]}')
+        for err in errors:  # HIL: failed episodes score +inf
+            self.failed += 1
+            self.last_error = str(err)
+            note = self._fail_log()
+            if note is not None:
+                self.node.get_logger().warning(f'episode failed (scored +inf; tuning carries on; '
+                                               f'{self.failed} failed so far): {err}{note}')
         self._lost()
         return vals
 
@@ -348,6 +380,7 @@ class TuneRun:
         res.params_file = str(files.get('params', ''))
         res.confirmed_objective = math.nan
         res.lost = lost
+        res.failed_evaluations = int(self.failed)
         return res
 
     def _confirm(self, spec: EpisodeSpec, x: np.ndarray, out_dir: Path, res: Tune.Result) -> list[str]:
@@ -376,16 +409,32 @@ class TuneRun:
         return notes
 
     def _finish(self, res: Tune.Result, cancelled: bool, notes: list[str], result) -> Tune.Result:
+        """The outcome: OK (SUCCEEDED) only when a finite best exists and the run was not cut short; a
+        partial failure says how many evaluations failed; a run with no finite objective fails."""
         node = self.node
+        n = int(result.evaluations) + (self.failed if self.all_failed else 0)
+        failed = (f'{self.failed} of {n} evaluations failed (scored +inf; last: {self.last_error})'
+                  if self.failed else '')
+        partial = [failed] if failed else []
+        best = f'best so far {result.f:.6g} after {result.evaluations} evaluations'
         if cancelled and node.stopping.is_set():
-            why = '; '.join(['tuner stopped (SIGINT/SIGTERM): best so far', *notes])
+            why = '; '.join(['tuner stopped (SIGINT/SIGTERM): ' + best, *notes, *partial])
             res.result = Result(result=Result.RESULT_OPERATION_FAILED, error_message=why)
             self.gh.abort()
         elif cancelled:
-            res.result = Result(result=Result.RESULT_OPERATION_FAILED, error_message='cancelled')
+            why = '; '.join(['cancelled: ' + best, *notes, *partial])
+            res.result = Result(result=Result.RESULT_OPERATION_FAILED, error_message=why)
             self.gh.canceled()
+        elif self.all_failed or not math.isfinite(result.f):
+            why = self.all_failed or (f'no evaluation succeeded: {failed}' if failed else
+                                      f'no candidate of {n} evaluations gave a finite objective '
+                                      f'(best {result.f}); nothing to report')
+            res.result = Result(result=Result.RESULT_OPERATION_FAILED,
+                                error_message='; '.join([why, *notes]))
+            self.gh.abort()
         else:
-            res.result = Result(result=Result.RESULT_OK, error_message='; '.join(notes))
+            res.result = Result(result=Result.RESULT_OK,
+                                error_message='; '.join([*partial, *notes]))
             self.gh.succeed()
         best = dict(zip(self.plan.names, res.best_gains, strict=True))
         node.get_logger().info(f'tune done ({result.stop_reason}): best {result.f:.6g} at {best}, '

@@ -1,0 +1,77 @@
+"""Children end with the process that started them (pure; Linux).
+
+Every process the lab starts (``ehss_lab.runtime.ManagedProcess``, the CLI's recorder / replay / bridge,
+``ehss_live.launch``) is started through :func:`popen` (or with :func:`preexec` as its ``preexec_fn``):
+
+- the kernel's parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGTERM)``): when the parent dies, even
+  by SIGKILL, the child gets SIGTERM, which every node handles as a clean stop (the recorder finishes
+  its bag and writes its summary, the plant stops its loop, the tuner restores its rigs). A parent that
+  died between the fork and the ``prctl`` is caught by comparing the parent pid.
+- SIGINT back at its default when the parent ignores it (a shell's background job does), or rclpy
+  would never see the SIGINT a stop sends.
+
+The parent-death signal fires when the *thread* that started the child ends, not only the process:
+so it is set only for children started from the main thread (every CLI and test start); a child
+started from another thread gets only the SIGINT reset and must be stopped by its starter.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import threading
+
+PR_SET_PDEATHSIG = 1
+#: what a child gets when its parent dies
+DEATH_SIGNAL = signal.SIGTERM
+
+try:   # resolved before any fork: the child only calls it
+    _prctl = ctypes.CDLL(None, use_errno=True).prctl
+    _prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+except (OSError, AttributeError):  # not Linux
+    _prctl = None
+
+
+def preexec(death_signal: int | None = DEATH_SIGNAL):
+    """A ``preexec_fn`` for ``subprocess.Popen``: the parent-death signal (main thread only, see the
+    module docstring) and SIGINT at its default if ignored here."""
+    parent = os.getpid()
+    sigint_ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    pdeath = death_signal if (_prctl is not None and death_signal
+                              and threading.current_thread() is threading.main_thread()) else None
+
+    def setup() -> None:   # in the child, between fork and exec: no allocation-heavy work
+        if sigint_ignored:
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if pdeath is not None:
+            _prctl(PR_SET_PDEATHSIG, int(pdeath), 0, 0, 0)
+            if os.getppid() != parent:   # the parent died before the prctl: nobody would tell us
+                os.kill(os.getpid(), int(pdeath))
+    return setup
+
+
+def popen(argv, **kwargs) -> subprocess.Popen:
+    """``subprocess.Popen(argv, **kwargs)`` with :func:`preexec` (``death_signal=`` to change it)."""
+    death = kwargs.pop('death_signal', DEATH_SIGNAL)
+    if kwargs.get('preexec_fn') is not None:
+        raise ValueError('containment.popen sets preexec_fn itself')
+    kwargs['preexec_fn'] = preexec(death)
+    return subprocess.Popen(argv, **kwargs)
+
+
+def forward_stop_signals() -> dict:
+    """SIGTERM and SIGHUP raise ``KeyboardInterrupt`` in the main thread, like SIGINT: a command
+    stopped by a supervisor (SIGTERM) or a closed terminal (SIGHUP) runs the same clean-up as Ctrl-C
+    (its ``finally`` blocks stop the children it started). Returns the previous handlers (for
+    :func:`restore_signals`)."""
+    old = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        old[sig] = signal.signal(sig, signal.default_int_handler)
+    return old
+
+
+def restore_signals(old: dict) -> None:
+    """Put back the handlers :func:`forward_stop_signals` replaced."""
+    for sig, handler in old.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
