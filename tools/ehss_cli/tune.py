@@ -319,7 +319,7 @@ def _wait_result(node, ac, rf, timeout: float | None) -> str:
     end = None if timeout is None else time.monotonic() + timeout
     gone = None
     while not rf.done():
-        rclpy.spin_until_future_complete(node, rf, timeout_sec=1.0)
+        rclpy.spin_until_future_complete(node, rf, timeout_sec=0.2)  # a signal is seen within 0.2 s
         if end is not None and time.monotonic() > end:
             return f'no result within --timeout {timeout:g} s'
         gone = None if ac.server_is_ready() else (gone or time.monotonic())
@@ -449,4 +449,4 @@ def _run_ros(args, names, lo, hi, logs) -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        runtime.stop_all(reversed(started))
+        runtime.stop_together(started)   # rigs and tuner at once: gone within one grace period

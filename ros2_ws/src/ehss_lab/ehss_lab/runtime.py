@@ -345,6 +345,22 @@ def stop_all(procs: Iterable[ManagedProcess], grace: float = 5.0) -> dict[str, i
     return {p.name: p.stop(grace) for p in procs}
 
 
+def stop_together(procs: Iterable[ManagedProcess], grace: float = 5.0) -> dict[str, int]:
+    """Stop processes at once (SIGINT to all, then SIGTERM, then SIGKILL to those left, ``grace`` s
+    apart): what ends together is gone in one grace period, not one per process. Exit codes by name."""
+    procs = list(procs)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        left = [p for p in procs if p.alive()]
+        if not left:
+            break
+        for p in left:
+            p.send_signal(sig)
+        end = time.monotonic() + grace
+        while any(p.alive() for p in left) and time.monotonic() < end:
+            time.sleep(0.02)
+    return {p.name: p.stop(grace) for p in procs}
+
+
 # ------------------------------------------------------------------------------------ the workspace
 def repo_root() -> Path:
     """The ehss-hil checkout this package belongs to (``EHSS_ROOT`` overrides); RuntimeError if unknown."""

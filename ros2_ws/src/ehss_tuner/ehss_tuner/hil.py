@@ -55,6 +55,9 @@ COLLECT_POLL_S = 0.002
 READY_NODES = ('ehss_plant', 'ehss_controller')
 #: how long a rig whose services exist may take to say ready [s] (loading its kernels on a loaded machine)
 STARTUP_S = 60.0
+#: the bound of every call while the tuner is stopping (SIGINT/SIGTERM/SIGHUP, its parent died) [s]: the
+#: rig may be going down with it, and the process must be gone within about 2 s
+HURRY_S = 0.3
 
 
 def param_msg(name: str, value):
@@ -126,8 +129,9 @@ class Rig:
     """
 
     def __init__(self, namespace: str, *, context=None, timeout: float = 10.0, step_timeout: float = 0.02,
-                 cancel: Callable[[], bool] | None = None) -> None:
+                 cancel: Callable[[], bool] | None = None, hurry: Callable[[], bool] | None = None) -> None:
         self.ns = normalise_namespace(namespace)
+        self.hurry = hurry or (lambda: False)   # true: every call bounded by HURRY_S (the tuner stops)
         self.name = self.ns or '/'
         self.timeout = float(timeout)
         self.step_timeout = float(step_timeout)
@@ -268,11 +272,12 @@ class Rig:
     def _call(self, client, request, what: str):
         """The answer to ``request`` within ``self.timeout`` s (RigError otherwise; a read-only request is
         sent again: ``ehss_common.services.call``)."""
-        if not client.wait_for_service(timeout_sec=min(self.timeout, 5.0)):
+        timeout = min(self.timeout, HURRY_S) if self.hurry() else self.timeout
+        if not client.wait_for_service(timeout_sec=min(timeout, 5.0)):
             raise RigError(f'{what}: service {client.srv_name} not available')
-        res = services.call(client, request, lambda fut, t: self._spin_until(fut.done, t), self.timeout)
+        res = services.call(client, request, lambda fut, t: self._spin_until(fut.done, t), timeout)
         if res is None:
-            raise RigError(f'{what}: no answer from {client.srv_name} within {self.timeout} s')
+            raise RigError(f'{what}: no answer from {client.srv_name} within {timeout} s')
         return res
 
     def _set(self, client, params: dict, what: str) -> None:
@@ -526,7 +531,8 @@ class HilEvaluator:
     def __init__(self, names: Sequence[str], spec: EpisodeSpec, *, rigs: Sequence[str] = ('/ehss',),
                  context=None, timeout: float = 10.0, step_timeout: float = 0.02,
                  cancel: Callable[[], bool] | None = None, max_steps: int | None = None,
-                 in_process: bool = False, holder: str = 'ehss_tuner') -> None:
+                 in_process: bool = False, holder: str = 'ehss_tuner',
+                 hurry: Callable[[], bool] | None = None) -> None:
         if not rigs:
             raise ValueError('no rigs given')
         spaces = [normalise_namespace(r) for r in rigs]
@@ -541,7 +547,7 @@ class HilEvaluator:
             self.rigs = [InProcessRig(spec, ns, context=context, cancel=self.cancel) for ns in spaces]
         else:
             self.rigs = [Rig(ns, context=context, timeout=timeout, step_timeout=step_timeout,
-                             cancel=self.cancel) for ns in spaces]
+                             cancel=self.cancel, hurry=hurry) for ns in spaces]
         self.errors: list[str] = []
         self.lost: list[tuple[str, str]] = []
         self.notes: list[str] = []

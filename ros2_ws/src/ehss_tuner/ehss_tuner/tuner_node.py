@@ -119,7 +119,7 @@ class TunerNode(Node):
                             step_timeout=float(self._p('step_timeout')),
                             cancel=cancel or self.stopping.is_set,
                             max_steps=int(self._p('max_episode_steps')), in_process=in_process,
-                            holder=f'tuner {self.get_fully_qualified_name()}')
+                            holder=f'tuner {self.get_fully_qualified_name()}', hurry=self.stopping.is_set)
 
     def _model_plant(self):
         """(PlantParams, where it came from) according to parameter model_plant."""
@@ -456,13 +456,21 @@ def _spin(node: TunerNode, executor) -> None:
         executor.spin_once(timeout_sec=0.05)
 
 
+def _on_signal(node: TunerNode) -> None:
+    """SIGINT/SIGTERM/SIGHUP: stop the running request (bounded calls from now on: ``hil.HURRY_S``)."""
+    if not node.stopping.is_set():
+        print('ehss_tuner: stopping (signal): the running request ends and restores its rigs',
+              file=sys.stderr, flush=True)
+    node.stopping.set()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Start the node (``ros2 run ehss_tuner tuner [--ros-args ...]``).
 
     SIGINT / SIGTERM stop a running request (its rigs are restored while ROS still works), then exit 0.
     """
     return run_node('ehss_tuner', TunerNode, spin=_spin, argv=argv,
-                    on_signal=lambda node: node.stopping.set(),
+                    on_signal=_on_signal,
                     executor_factory=lambda: MultiThreadedExecutor(num_threads=4))
 
 
