@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -218,3 +219,271 @@ def _end_group(cli: subprocess.Popen) -> None:
     except ProcessLookupError:
         pass
     cli.wait(5)
+
+
+# ================================================================ processes end with their parent
+# Every tools/ehss subcommand that starts processes, under every stop signal a user, shell, CI job or
+# supervisor sends (SIGINT, SIGTERM, SIGHUP, SIGKILL): no descendant outlives it (the CLI's clean-up stops
+# them; after SIGKILL the kernel's parent-death signal does, ehss_common.containment), what was being
+# written is finished (bags read back by the mcap library, an independent reader), ports are released,
+# and the exit code is the documented one (docs/reliability.md, "Exit and result codes").
+
+EHSS = ROOT / 'tools' / 'ehss'
+STOP_SIGNALS = ['SIGINT', 'SIGTERM', 'SIGHUP', 'SIGKILL']
+#: how long the survivors of a stop are looked for (a hang detector, not a speed bound: the time it
+#: took is printed, and docs/reliability.md quotes it)
+GONE_WITHIN_S = 30.0
+
+
+def _stat(pid: int) -> tuple[str, int, int] | None:
+    """(state, parent pid, start time in clock ticks) of a process, None if it does not exist."""
+    try:
+        text = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    rest = text[text.rindex(')') + 2:].split()
+    return rest[0], int(rest[1]), int(rest[19])
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+    except OSError:
+        return ''
+
+
+def _descendants(root: int) -> dict[int, tuple[int, str]]:
+    """Every live descendant of ``root``: pid -> (start time, command line)."""
+    parent: dict[int, int] = {}
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            st = _stat(int(entry))
+            if st is not None and st[0] != 'Z':
+                parent[int(entry)] = st[1]
+    out, todo = {}, [root]
+    while todo:
+        p = todo.pop()
+        for child, pp in parent.items():
+            if pp == p and child not in out:
+                st = _stat(child)
+                if st is not None:
+                    out[child] = (st[2], _cmdline(child))
+                    todo.append(child)
+    return out
+
+
+def _alive(pid: int, start: int) -> bool:
+    st = _stat(pid)
+    return st is not None and st[2] == start and st[0] != 'Z'
+
+
+def _role(cmd: str) -> str:
+    """What a descendant is: the lab executable it runs (plant, recorder, ...), a process-pool worker,
+    multiprocessing's resource tracker, or other (taskset before its exec, a shell)."""
+    for token in cmd.split():
+        if '/lib/ehss_' in token:
+            return token.rsplit('/', 1)[-1]
+    if 'spawn_main' in cmd:
+        return 'worker'
+    return 'tracker' if 'resource_tracker' in cmd else 'other'
+
+
+def _roles(tree: dict[int, tuple[int, str]]) -> list[str]:
+    return sorted(_role(cmd) for _, cmd in tree.values())
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def _port_free(port: int) -> bool:
+    import socket
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(('127.0.0.1', port))
+        except OSError:
+            return False
+    return True
+
+
+def _stop_run(argv: list[str], sig: str, log: Path, ready, start_timeout: float = 240.0,
+              settle: float = 0.0):
+    """Run ``tools/ehss ARGV`` in its own session, wait until ``ready(output, roles)``, send ``sig`` to
+    it alone (a supervisor's kill; a terminal's Ctrl-C reaches the CLI's group, which holds only the CLI
+    and the children it did not put in sessions of their own), and return (exit code, output, the
+    descendants seen before the signal, seconds until the last of them was gone, survivors)."""
+    with open(log, 'wb') as fh:
+        cli = subprocess.Popen([str(EHSS), *argv], cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT,
+                               stdin=subprocess.DEVNULL, start_new_session=True)
+    tree: dict[int, tuple[int, str]] = {}
+    try:
+        end = time.monotonic() + start_timeout
+        while True:
+            tree = _descendants(cli.pid)
+            out = log.read_text(errors='replace')
+            if ready(out, _roles(tree)):
+                break
+            assert cli.poll() is None, f'tools/ehss {" ".join(argv)} ended early ({cli.returncode}):\n{out}'
+            assert time.monotonic() < end, f'not ready within {start_timeout} s: {_roles(tree)}\n{out}'
+            time.sleep(0.1)
+        time.sleep(settle)             # e.g. a recorder that has written a chunk or two
+        tree = _descendants(cli.pid)   # every process it started, grandchildren included
+        t0 = time.monotonic()
+        os.kill(cli.pid, getattr(signal, sig))
+        rc = cli.wait(GONE_WITHIN_S + 60)
+        while any(_alive(p, s) for p, (s, _) in tree.items()) and time.monotonic() - t0 < GONE_WITHIN_S:
+            time.sleep(0.01)
+        gone = time.monotonic() - t0
+        survivors = [cmd for p, (s, cmd) in tree.items() if _alive(p, s)]
+        return rc, log.read_text(errors='replace'), tree, gone, survivors
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.wait()
+        for p, (s, _) in tree.items():   # never leave one behind, whatever the test found
+            if _alive(p, s):
+                os.kill(p, signal.SIGKILL)
+
+
+def _bag_messages(folder: Path) -> tuple[int, bool]:
+    """(messages, finalised) of the bag's MCAP file as the mcap library reads it."""
+    from mcap.reader import make_reader
+    mcap = next(folder.glob('*.mcap'))
+    with open(mcap, 'rb') as fh:
+        reader = make_reader(fh)
+        n = sum(1 for _ in reader.iter_messages())
+    with open(mcap, 'rb') as fh:
+        try:
+            finalised = make_reader(fh).get_summary() is not None
+        except Exception:  # noqa: BLE001 - a summary that cannot be read: not finalised
+            finalised = False
+    return n, finalised
+
+
+def _interrupt_rc(sig: str, clean: int) -> int:
+    return -signal.SIGKILL if sig == 'SIGKILL' else clean
+
+
+def _check(sig: str, rc: int, out: str, tree, gone: float, survivors, clean_rc: int, roles: set[str],
+           what: str) -> None:
+    print(f'\n{what} {sig}: rc {rc}, {len(tree)} descendants {_roles(tree)}, gone {gone:.2f} s after it')
+    assert roles <= set(_roles(tree)), (_roles(tree), out)
+    assert not survivors, f'{what} {sig}: still alive {GONE_WITHIN_S} s after the signal: {survivors}'
+    assert rc == _interrupt_rc(sig, clean_rc), f'{what} {sig}: rc {rc}\n{out}'
+    assert 'Traceback' not in out, out
+
+
+DEMO_VARIANTS = {'demo': [], 'demo --composed': ['--composed'], 'demo --live': ['--live']}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+@pytest.mark.parametrize('variant', sorted(DEMO_VARIANTS))
+def test_demo_children_end_with_it_and_the_bag_is_finished(variant, sig, tmp_path: Path) -> None:
+    out_dir = tmp_path / 'demo'
+    extra = list(DEMO_VARIANTS[variant])
+    port = 0
+    if '--live' in extra:
+        port = _free_port()
+        extra += ['--live-port', str(port)]
+    roles = {'recorder', 'rig'} if '--composed' in extra else {'recorder', 'plant', 'controller'}
+    if '--live' in extra:
+        roles.add('bridge')
+    rc, out, tree, gone, survivors = _stop_run(
+        ['demo', '--duration', '120', '--out', str(out_dir), '--placement', 'none', *extra], sig,
+        tmp_path / 'cli.log', lambda o, r: 'running 120 s in real time' in o and roles <= set(r))
+    _check(sig, rc, out, tree, gone, survivors, 130, roles, variant)
+    if sig != 'SIGKILL':
+        assert 'interrupted' in out and 'plant paused' in out, out
+    n, finalised = _bag_messages(out_dir / 'bag')
+    assert n > 0 and finalised, (n, finalised)   # the recorder finished its bag (SIGKILL: on its SIGTERM)
+    if port:
+        assert _port_free(port) and _port_free(port + 1)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_live_bridge_ends_with_it_and_frees_its_ports(sig, tmp_path: Path) -> None:
+    port, http = _free_port(), _free_port()
+    rc, out, tree, gone, survivors = _stop_run(
+        ['live', '--port', str(port), '--http-port', str(http), '--namespace', '/pclive'], sig,
+        tmp_path / 'cli.log', lambda o, r: '{"live"' in o and 'bridge' in r)
+    _check(sig, rc, out, tree, gone, survivors, 0, {'bridge'}, 'live')
+    assert _port_free(port) and _port_free(http)
+    # the next `live` on the same ports starts (it failed "Address already in use" before)
+    rc2, out2, *_ = _stop_run(['live', '--port', str(port), '--http-port', str(http), '--namespace',
+                               '/pclive'], 'SIGINT', tmp_path / 'cli2.log',
+                              lambda o, r: '{"live"' in o and 'bridge' in r)
+    assert rc2 == 0 and 'Address already in use' not in out2, out2
+
+
+PC_TOPIC = '/pcrec/plant_state'
+
+
+@pytest.fixture(scope='module')
+def lab_bag(tmp_path_factory) -> Path:
+    """A bag of 3,000 plant states on /pcrec/plant_state, 1 ms apart (3 s: long enough to be stopped)."""
+    from test_bag import make_message
+
+    from ehss_record.bag import BagWriter, QosSpec
+    path = tmp_path_factory.mktemp('pc') / 'bag'
+    with BagWriter(path, {PC_TOPIC: ('ehss_msgs/msg/PlantState', QosSpec(depth=1000))}) as w:
+        for k in range(3000):
+            w.write(PC_TOPIC, make_message('ehss_msgs/msg/PlantState', k), 1_000_000_000 + k * 1_000_000)
+    return path
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_replay_loop_ends_with_it(sig, lab_bag: Path, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['replay', str(lab_bag), '--loop'], sig, tmp_path / 'cli.log',
+        lambda o, r: 'replay' in r, settle=1.5)
+    _check(sig, rc, out, tree, gone, survivors, 0, {'replay'}, 'replay --loop')
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_record_ends_with_it_and_finishes_its_bag(sig, lab_bag: Path, tmp_path: Path) -> None:
+    source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
+                                                        'loop:=true'], lifetime=300)
+    try:
+        bag = tmp_path / 'rec'
+        rc, out, tree, gone, survivors = _stop_run(
+            ['record', '-o', str(bag), '--namespace', '/pcrec', '--topics', 'plant_state', '--expect',
+             'plant_state'], sig, tmp_path / 'cli.log',
+            lambda o, r: 'recorder_ready' in o and 'recorder' in r, settle=1.5)
+    finally:
+        source.stop()
+    _check(sig, rc, out, tree, gone, survivors, 0, {'recorder'}, 'record')
+    n, finalised = _bag_messages(bag)
+    assert n > 0 and finalised, (n, finalised)
+    if sig != 'SIGKILL':   # the recorder's summary reached the CLI's output
+        assert '{"recorder":' in out, out
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_tune_over_hil_rigs_and_tuner_end_with_it(sig, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['tune', '--ros', '--evaluator', 'hil', '--rigs', '1', '--namespace', '/pctune', '--colony', '4',
+         '--cycles', '50', '--duration', '0.5', '--out', str(tmp_path / 'tune')], sig, tmp_path / 'cli.log',
+        lambda o, r: 'cycle 1 ' in o and 'tuner' in r)
+    _check(sig, rc, out, tree, gone, survivors, 130, {'tuner'}, 'tune --ros hil')
+    if sig != 'SIGKILL':   # cancelled: the best so far is reported, with the history the tuner wrote
+        assert 'interrupted: cancelling' in out and 'best so far' in out, out
+        assert (tmp_path / 'tune' / 'history.json').exists()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_tune_process_pool_workers_end_with_it(sig, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['tune', '--parallel', 'processes', '--colony', '8', '--cycles', '10000', '--duration', '2',
+         '--out', str(tmp_path / 'tune')], sig, tmp_path / 'cli.log',
+        lambda o, r: 'cycle 1/' in o and 'worker' in r)
+    _check(sig, rc, out, tree, gone, survivors, 130, {'worker'}, 'tune --parallel processes')

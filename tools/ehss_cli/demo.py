@@ -20,6 +20,11 @@ from pathlib import Path
 
 HELP = "run the paper's 0.2 m step over ROS 2 (plant + controller processes), record, plot, summarise"
 ROOT = Path(__file__).resolve().parents[2]
+#: exit codes (docs/reliability.md, "Exit and result codes")
+EXIT_OK = 0              # the run was recorded, scored and summarised
+EXIT_FAILED = 1          # a process failed or did not get ready, or the bag cannot be scored (reason said)
+EXIT_BAD_INPUT = 2       # bad options (--duration, the domain)
+EXIT_INTERRUPTED = 130   # SIGINT/SIGTERM/SIGHUP: every process stopped, the plant paused first
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--live', action='store_true',
                         help='also serve the live view during the run (Foxglove bridge + dashboard, as '
                              '`tools/ehss live`; low priority, on the recorder\'s CPU): the URLs are printed')
+    parser.add_argument('--live-port', type=int, default=8765, metavar='PORT',
+                        help='--live: WebSocket port (the dashboard page on PORT + 1; 0: any free ports)')
     parser.add_argument('--command-timing', choices=('tick', 'arrival'), default='tick',
                         help='realtime plant: apply an answer over its whole tick (tick, the sampled-data '
                              'model, default) or from its arrival instant on (arrival)')
@@ -80,8 +87,10 @@ def _start_live(args: argparse.Namespace, env: dict, logs: Path):
     from ehss_lab.orchestration import placement_cpus
     from ehss_live.launch import start_bridge
 
+    port = int(args.live_port)
     bridge = start_bridge(ROOT / 'ros2_ws' / 'install', logs / 'live.log', env,
-                          cpus=placement_cpus(args.placement or 'none')[0])
+                          cpus=placement_cpus(args.placement or 'none')[0], port=port,
+                          http_port=port + 1 if port else 0)
     urls = ', '.join(f'{k} {v}' for k, v in bridge.urls.items() if isinstance(v, str))
     print(f'  live view: {urls}', flush=True)
     return bridge
@@ -98,15 +107,45 @@ def _stop_live(bridge) -> None:
         bridge.proc.wait()
 
 
+def _run_episodes(args, mode: str, out: Path, bag: Path, logs: Path, env: dict, domain):
+    """The recorded episodes (the main one, then ``--compare``): (first result, bags, labels), or an exit
+    code. SIGINT/SIGTERM/SIGHUP (``KeyboardInterrupt`` from tools/ehss main) stop every process, the
+    plant paused first."""
+    from ehss_lab.orchestration import run_episode_full
+    bags, labels = [bag], [args.controller]
+    bridge = None
+    try:
+        bridge = _start_live(args, env, logs) if args.live else None
+        result = run_episode_full(args, args.controller, mode, bag, logs, env)
+        for law in args.compare:
+            run_episode_full(args, law, mode, out / f'bag_{law}', out / f'logs_{law}', env)
+            bags.append(out / f'bag_{law}')
+            labels.append(law)
+    except KeyboardInterrupt:
+        print(f'tools/ehss demo: interrupted: plant paused, processes stopped; the bag {bag} holds what was '
+              f'recorded\nlogs: {logs}', file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except RuntimeError as exc:
+        print(f'tools/ehss demo: {exc}', file=sys.stderr)
+        print(f'logs: {logs}', file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        if bridge is not None:
+            _stop_live(bridge)
+        if domain.lease is not None:
+            domain.lease.release()
+    return result, bags, labels
+
+
 def run(args: argparse.Namespace) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
     from ehss_cli.plot import make_report, summary_table
-    from ehss_lab.orchestration import format_summary, resim_text, run_episode_full, summary_record
+    from ehss_lab.orchestration import format_summary, resim_text, summary_record
     from ehss_record.bag import BagError, read_metadata
 
     if not args.duration > 0:
         print('tools/ehss demo: --duration must be > 0', file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     mode = 'lockstep' if args.lockstep else 'realtime'
     out = args.out or ROOT / 'runs' / time.strftime(f'demo_{mode}_%Y%m%d_%H%M%S', time.gmtime())
     out = out.resolve()
@@ -117,28 +156,14 @@ def run(args: argparse.Namespace) -> int:
         env, domain = _environment(logs)
     except (ValueError, RuntimeError) as exc:
         print(f'tools/ehss demo: {exc}', file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     print(f'ehss demo: {mode}, controller {args.controller}, d = {args.disturbance} m/s, '
           f'{args.duration:g} s at 1 kHz (ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]}); output {out}', flush=True)
-    bags, labels = [bag], [args.controller]
-    bridge = None
-    try:
-        bridge = _start_live(args, env, logs) if args.live else None
-        result = run_episode_full(args, args.controller, mode, bag, logs, env)
-        pl, rc, t_run = result['plant'], result['recorder'], result['wall_time']
-        for law in args.compare:
-            run_episode_full(args, law, mode, out / f'bag_{law}', out / f'logs_{law}', env)
-            bags.append(out / f'bag_{law}')
-            labels.append(law)
-    except (RuntimeError, KeyboardInterrupt) as exc:
-        print(f'tools/ehss demo: {exc or "interrupted"}', file=sys.stderr)
-        print(f'logs: {logs}', file=sys.stderr)
-        return 1
-    finally:
-        if bridge is not None:
-            _stop_live(bridge)
-        if domain.lease is not None:
-            domain.lease.release()
+    runs = _run_episodes(args, mode, out, bag, logs, env, domain)
+    if isinstance(runs, int):
+        return runs
+    result, bags, labels = runs
+    pl, rc, t_run = result['plant'], result['recorder'], result['wall_time']
 
     # figure, score, re-simulation
     ref = args.reference or 'step:0.2'
@@ -148,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     except BagError as exc:
         print(f'tools/ehss demo: the run cannot be scored: {exc}\n'
               f'plant: {pl}\nrecorder: {rc}\nlogs: {logs}', file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     sc = rows[0]['score']
     rs_text = resim_text(bag, mode)
     meta = read_metadata(bag)
@@ -173,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
                   objective_ratio=obj / lockstep if lockstep and obj is not None else None,
                   options={k: getattr(args, k) for k in ('rt', 'composed', 'placement', 'command_timing')})
     (out / 'summary.json').write_text(json.dumps(record, indent=1, default=float) + '\n')
-    return 0
+    return EXIT_OK
 
 
 def _lockstep_objective(args: argparse.Namespace, meta: dict, sc: dict) -> float | None:

@@ -13,6 +13,10 @@ Every process the lab starts (``ehss_lab.runtime.ManagedProcess``, the CLI's rec
 The parent-death signal fires when the *thread* that started the child ends, not only the process:
 so it is set only for children started from the main thread (every CLI and test start); a child
 started from another thread gets only the SIGINT reset and must be stopped by its starter.
+
+Workers that Python starts itself (the tuner's spawn process pool) call :func:`watch_parent` in their
+initializer: a daemon thread that ends the worker once its parent process is gone (reparented), which
+does not depend on which thread started it.
 """
 from __future__ import annotations
 
@@ -49,6 +53,36 @@ def preexec(death_signal: int | None = DEATH_SIGNAL):
             if os.getppid() != parent:   # the parent died before the prctl: nobody would tell us
                 os.kill(os.getpid(), int(pdeath))
     return setup
+
+
+#: how often a :func:`watch_parent` worker looks at its parent [s]
+WATCH_PERIOD_S = 0.2
+
+
+def watch_parent(period: float = WATCH_PERIOD_S, exit_code: int = 143) -> threading.Thread | None:
+    """End this process (``os._exit(exit_code)``) once the process that started it is gone (even
+    SIGKILLed): a daemon thread compares ``os.getppid()`` every ``period`` s. For workers whose start
+    this code does not control (a ``multiprocessing`` pool's initializer). Idempotent per process."""
+    global _watcher
+    if _watcher is not None and _watcher[0] == os.getpid():
+        return _watcher[1]
+    parent = os.getppid()
+    if parent == 1:   # already orphaned
+        os._exit(exit_code)
+
+    def loop() -> None:
+        import time
+        while True:
+            time.sleep(period)
+            if os.getppid() != parent:
+                os._exit(exit_code)
+    t = threading.Thread(target=loop, name='ehss-watch-parent', daemon=True)
+    t.start()
+    _watcher = (os.getpid(), t)
+    return t
+
+
+_watcher: tuple[int, threading.Thread] | None = None
 
 
 def popen(argv, **kwargs) -> subprocess.Popen:

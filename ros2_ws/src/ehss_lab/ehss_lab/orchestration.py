@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from ehss_lab import procstat
-from ehss_lab.runtime import ManagedProcess, executable
+from ehss_lab.runtime import ManagedProcess, executable, stop_together
 
 NS = '/ehss'
+#: how long a stopping run waits for the plant to pause before it stops the processes [s]
+PAUSE_ON_STOP_S = 0.5
 
 
 @dataclass
@@ -227,16 +229,25 @@ class Orchestrator:
         if res.result.result != Result.RESULT_OK:
             raise RuntimeError(f'plant reset failed: {res.result.error_message}')
 
-    def set_plant(self, name: str, value) -> None:
+    def set_plant(self, name: str, value, timeout: float = 10.0) -> None:
         """Set a boolean plant parameter; RuntimeError with the plant's reason when it refuses."""
         from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
         from rcl_interfaces.srv import SetParameters
 
         v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=bool(value))
         res = self.call(SetParameters, f'{self.ns}/ehss_plant/set_parameters',
-                        SetParameters.Request(parameters=[Parameter(name=name, value=v)]))
+                        SetParameters.Request(parameters=[Parameter(name=name, value=v)]), timeout)
         if not res.results[0].successful:
             raise RuntimeError(f'plant refused {name} = {value}: {res.results[0].reason}')
+
+    def pause_quietly(self, timeout: float = PAUSE_ON_STOP_S) -> bool:
+        """Pause the plant (the first step of a stop: the valve holds, nothing moves); False when it does
+        not answer within ``timeout`` s (it may be gone already). Never raises."""
+        try:
+            self.set_plant('paused', True, timeout)
+            return True
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            return False
 
     def close(self) -> None:
         import rclpy
@@ -463,9 +474,12 @@ def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, en
         if not orch.spin_until(lambda: has_plant_parameters(bag), 15, procs):
             print('  warning: the recorder did not store the plant parameters (resim will use defaults)',
                   flush=True)
-    except BaseException:
-        for p in reversed(procs):
-            p.stop(10.0)
+    except BaseException as exc:
+        # a stop (SIGINT/SIGTERM/SIGHUP reach here as KeyboardInterrupt) or a failure: the plant paused
+        # first where it answers, then every process at once (gone in one grace period, not three)
+        if orch is not None and isinstance(exc, KeyboardInterrupt):
+            orch.pause_quietly()
+        stop_together(reversed(procs), grace=10.0)
         if orch is not None:
             orch.close()
         raise

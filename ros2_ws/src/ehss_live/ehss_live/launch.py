@@ -48,13 +48,18 @@ def start_bridge(install: Path, log: Path, env: dict[str, str] | None = None, *,
         proc = containment.popen(argv, env=env or dict(os.environ), stdout=out, stderr=subprocess.STDOUT,
                                  stdin=subprocess.DEVNULL, start_new_session=True)
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        for line in log.read_text(errors='replace').splitlines():
-            if line.startswith('{"live"'):
-                return Bridge(proc, json.loads(line)['live'], log)
-        if proc.poll() is not None:
-            break
-        time.sleep(0.05)
+    try:
+        while time.monotonic() < end:
+            for line in log.read_text(errors='replace').splitlines():
+                if line.startswith('{"live"'):
+                    return Bridge(proc, json.loads(line)['live'], log)
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+    except BaseException:   # interrupted while it starts: it ends with us
+        proc.terminate()
+        proc.wait()
+        raise
     if proc.poll() is None:
         proc.kill()
         proc.wait()

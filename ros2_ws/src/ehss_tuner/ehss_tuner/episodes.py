@@ -178,6 +178,14 @@ def _single_thread() -> None:
     numba.set_num_threads(1)
 
 
+def _pool_worker_init() -> None:
+    """Process-pool initializer: one numba thread, and the worker ends with the process that started it
+    (``ehss_common.containment.watch_parent``: the tuner or the CLI, even when it is SIGKILLed)."""
+    from ehss_common.containment import watch_parent
+    _single_thread()
+    watch_parent()
+
+
 def score_chunk_single_thread(job: ModelJob, X: np.ndarray, objective_only: bool = False
                               ) -> dict[str, np.ndarray]:
     """Worker entry point (process pool, Dask): one numba thread, the job's candidates X."""

@@ -31,7 +31,7 @@ from .episodes import (
     Cancelled,
     EpisodeSpec,
     ModelJob,
-    _single_thread,
+    _pool_worker_init,
     gain_matrix,
     merge,
     score_chunk_single_thread,
@@ -132,7 +132,7 @@ class ModelEvaluator:
             import multiprocessing as mp
             # spawn, not fork: numba's thread pool (used by the prange kernel) is not fork-safe
             self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context('spawn'),
-                                             initializer=_single_thread)
+                                             initializer=_pool_worker_init)
         n = max(self.workers, self._chunks(X, objective_only))
         futs = [self._pool.submit(score_chunk_single_thread, self.job, c, objective_only)
                 for c in split_rows(X, n)]
