@@ -36,6 +36,10 @@ SUBCOMMANDS = {
     'completion': 'completion',
 }
 
+#: exit codes of tools/ehss itself (docs/reliability.md, "Exit and result codes"); a subcommand has its own
+EXIT_USAGE = 2          # unknown subcommand or options (argparse also exits 2)
+EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM/SIGHUP reached a subcommand that has no stop of its own
+
 
 def _load(name: str):
     try:
@@ -79,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     if not getattr(args, '_run', None):
         parser.print_help()
-        return 0 if not argv else 2
+        return 0 if not argv else EXIT_USAGE
     old = None
     try:  # SIGTERM and SIGHUP end a subcommand like Ctrl-C: its clean-up stops what it started
         from ehss_common import containment
@@ -90,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print('tools/ehss: interrupted', file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     finally:
         if old is not None:
             containment.restore_signals(old)

@@ -10,6 +10,12 @@ import json
 import sys
 from pathlib import Path
 
+#: exit codes (docs/reliability.md, "Exit and result codes")
+EXIT_OK = 0           # re-simulated the whole bag
+EXIT_UNREADABLE = 1   # nothing usable in the bag (the reason is said)
+EXIT_NOT_EXACT = 1    # --require-exact and the model deviates from the recorded states
+EXIT_BAD_INPUT = 2    # bad options (an unknown --param)
+EXIT_CUT = 3          # finished on what could be read of a cut or damaged bag (WARNING names the cut)
 HELP = 're-simulate a bag: its recorded valve commands through the plant model, deviation from plant_state'
 
 
@@ -51,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             name, _, val = item.partition('=')
             if name not in PlantParams.field_names():
                 print(f'tools/ehss resim: unknown plant parameter {name!r}', file=sys.stderr)
-                return 2
+                return EXIT_BAD_INPUT
             changes[name] = _value(val)
         params = params.replace(**changes)
     try:
@@ -59,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
                          command_source='applied' if args.applied else 'valve_command')
     except (BagError, ValueError, OSError) as exc:
         print(f'tools/ehss resim: {exc}', file=sys.stderr)
-        return 1
+        return EXIT_UNREADABLE
     print(f'{args.bag}: {res.steps} steps from step {res.first_step}, commands from {res.command_source}, '
           f'parameters from {res.params_source}, {res.missing_commands} missing commands')
     print(res.table())
@@ -72,5 +78,5 @@ def run(args: argparse.Namespace) -> int:
         print(f'WARNING: the bag is cut or damaged; re-simulated only what could be read{cut}: '
               f'{res.bag_warning}', file=sys.stderr)
     if args.require_exact and not res.exact:
-        return 1
-    return 3 if res.bag_warning else 0  # 3: finished on a damaged or cut bag (docs/recording.md)
+        return EXIT_NOT_EXACT
+    return EXIT_CUT if res.bag_warning else EXIT_OK

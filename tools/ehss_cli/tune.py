@@ -34,6 +34,7 @@ RIG_PLANT = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'autostart:=fal
 #: how long the goal's acceptance is awaited before the handle is built from the goal's own id [s]
 GOAL_RESPONSE_S = 10.0
 #: exit codes (docs/reliability.md, "Exit and result codes"): 0 a finite best found and written
+EXIT_OK = 0            # a finite best found, params.yaml written (a partial failure: counted in the output)
 EXIT_FAILED = 1        # the run failed: no finite objective, every episode failed, the tuner refused
 EXIT_BAD_INPUT = 2     # options or goal refused before anything ran
 EXIT_NOT_READY = 3     # rigs or tuner not there / not ready
@@ -146,7 +147,14 @@ def _run_local(args, names, lo, hi, logs) -> int:
         print(f'tools/ehss tune: {why}', file=sys.stderr)
         return 2
     try:
-        ref = reference_text(args.reference) if args.reference else ''
+        from ehss_controller.reference import problem
+        try:
+            ref = reference_text(args.reference) if args.reference else ''
+            why = problem(ref) if ref else ''   # finite, inside the envelope, its CSV loads
+        except ValueError as exc:
+            why = str(exc)
+        if why:
+            raise ValueError(f'bad reference {args.reference!r}: {why}')
         opt = ABC(lo, hi, seed=args.seed, colony_size=args.colony, limit=args.limit or None,
                   max_cycles=args.cycles, max_evaluations=args.max_evaluations or None, log_scale=logs,
                   variant=args.variant, phi_paper=args.phi_paper)

@@ -43,6 +43,8 @@ __all__ = ['LAB_TOPICS', 'PLANT_PARAMS_KEY', 'RUN_TOPICS', 'BagRecorder', 'Recor
 #: types of the lab's topics (used before a publisher tells the graph its type)
 #: exit code of a recording that holds no message (docs/reliability.md, "Exit and result codes")
 EXIT_NOTHING_RECORDED = 4
+#: exit code after a write error, or when another process removed or replaced the bag file
+EXIT_WRITE_FAILED = 1
 
 LAB_TYPES = {
     'joint_states': 'sensor_msgs/msg/JointState',
@@ -466,7 +468,7 @@ class RecorderNode(Node):
             print(json.dumps({'recorder': s}), flush=True)
         if s['error']:
             print(f'ehss_recorder: {s["error"]}', file=sys.stderr, flush=True)
-            return 1
+            return EXIT_WRITE_FAILED
         if not s['messages']:
             print(f'ehss_recorder: recorded no messages in {s["wall_time"]:g} s (topics '
                   f'{sorted(rec.wanted) or "all"}: no publisher, or a wrong namespace?)', file=sys.stderr,

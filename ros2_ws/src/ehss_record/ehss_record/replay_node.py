@@ -31,6 +31,9 @@ from ehss_record.param_specs import REPLAY
 BUSY_WAIT = 0.0005  #: [s] spin before each deadline instead of sleeping
 ACK_TIMEOUT = 5.0  #: [s] at the end, wait this long at most for subscribers to acknowledge every sample
 
+#: exit code of a replay that finished on a damaged or cut bag (what could be read was published)
+EXIT_DAMAGED = 3
+
 
 def schedule(log_times: Sequence[int], rate: float, start: float = 0.0) -> np.ndarray:
     """Wall-clock offsets [s] at which to publish messages with these log times (ns) at ``rate``."""
@@ -178,7 +181,7 @@ class ReplayNode(Node):
         warning = player.report.warning()
         if warning:  # replay what could be read, say what was not, exit 3 (docs/recording.md)
             self.get_logger().warning(f'replaying only what could be read: {warning}')
-            rc = 3
+            rc = EXIT_DAMAGED
         print(json.dumps({'replay_ready': self.cfg['bag'], 'messages': len(player.messages),
                           'bag_warning': warning}), flush=True)
         server = threading.Thread(target=_serve, args=(executor,), name='parameter services', daemon=True)

@@ -16,8 +16,8 @@ from ehss_controller.objective import metrics
 
 from .episodes import EpisodeError, EpisodeSpec, episode_gains
 
-__all__ = ['RigError', 'RigUnusable', 'normalise_namespace', 'RigProgress', 'EpisodePlan', 'EPISODE_BAG_TYPES',
-           'open_episode_bag']
+__all__ = ['RigError', 'RigUnusable', 'normalise_namespace', 'RigProgress', 'EpisodePlan',
+           'EPISODE_BAG_TYPES', 'open_episode_bag']
 
 
 class RigError(EpisodeError):

@@ -33,7 +33,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from ehss_common.node_main import run_node
-from ehss_common.parameters import declare, watch
+from ehss_common.parameters import StartupError, declare, watch
 from ehss_common.throttle import Throttle
 from ehss_msgs.action import Tune
 from ehss_msgs.msg import Result
@@ -42,10 +42,10 @@ from ehss_msgs.srv import RunEpisode
 from .episodes import Cancelled, EpisodeError, EpisodeSpec, validate_gains
 from .evaluators import ModelEvaluator, metric_lists
 from .hil import HilEvaluator, Rig
-from .rigs import RigUnusable
 from .param_specs import TABLE, split_rigs
 from .requests import Limits, NotFound, Refused, TunePlan, Unsupported, episode_plan, parse_rigs, tune_plan
 from .results import record_model_episode, write_results
+from .rigs import RigUnusable
 
 
 class AllFailed(EpisodeError):
@@ -67,6 +67,7 @@ class TunerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('ehss_tuner', namespace=kwargs.pop('namespace', '/ehss'), **kwargs)
+        self._claim = self._claim_name()
         declare(self, TABLE)   # start-up values validated (StartupError -> exit 2 with the reason)
         watch(self, TABLE)     # run-time changes validated with a reason; values are read when used
         self._busy = threading.Lock()
@@ -78,6 +79,26 @@ class TunerNode(Node):
                                     goal_callback=lambda g: GoalResponse.ACCEPT,
                                     cancel_callback=lambda g: CancelResponse.ACCEPT, callback_group=self._cg)
         self.get_logger().info('tuner ready: service ehss_tuner/run_episode, action ehss_tuner/tune')
+
+    def _claim_name(self):
+        """One tuner per name in a domain: two would both accept every goal and drive the same rigs
+        (``ehss_common.locks``; released when this process ends, however it ends). StartupError (exit 2)
+        naming the running one."""
+        from ehss_common.locks import Claim, ClaimError, domain_key
+        fqn = self.get_fully_qualified_name()
+        try:
+            return Claim.take('tuner', domain_key(fqn), f'tuner {fqn}')
+        except (ClaimError, OSError) as exc:
+            super().destroy_node()
+            raise StartupError(f'another tuner runs as {fqn} in this ROS domain ({exc}): two tuners of one '
+                               'name would both take every goal; stop it, or start this one under another '
+                               'name or namespace') from None
+
+    def destroy_node(self) -> None:
+        claim = getattr(self, '_claim', None)
+        if claim is not None:
+            claim.release()
+        super().destroy_node()
 
     # ------------------------------------------------------------------ parameters
     def _p(self, name: str):
