@@ -335,9 +335,15 @@ def _stop_run(argv: list[str], sig: str, log: Path, ready, start_timeout: float 
         t0 = time.monotonic()
         os.kill(cli.pid, getattr(signal, sig))
         rc = cli.wait(GONE_WITHIN_S + 60)
-        while any(_alive(p, s) for p, (s, _) in tree.items()) and time.monotonic() - t0 < GONE_WITHIN_S:
+        ended: dict[int, float] = {}
+        while len(ended) < len(tree) and time.monotonic() - t0 < GONE_WITHIN_S:
+            for p, (s, _) in tree.items():
+                if p not in ended and not _alive(p, s):
+                    ended[p] = time.monotonic() - t0
             time.sleep(0.01)
-        gone = time.monotonic() - t0
+        gone = max(ended.values(), default=0.0) if len(ended) == len(tree) else time.monotonic() - t0
+        each = ', '.join(f'{_role(cmd)} gone {ended[p]:.2f} s' for p, (_, cmd) in tree.items() if p in ended)
+        print(f'\n  after {sig}: {each} (load average {os.getloadavg()[0]:.1f})')
         survivors = [cmd for p, (s, cmd) in tree.items() if _alive(p, s)]
         return rc, log.read_text(errors='replace'), tree, gone, survivors
     finally:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -97,9 +98,9 @@ def _start_live(args: argparse.Namespace, env: dict, logs: Path):
 
 
 def _stop_live(bridge) -> None:
-    import signal
     import subprocess
-    bridge.proc.send_signal(signal.SIGINT)
+    if bridge.proc.poll() is None:
+        bridge.proc.send_signal(signal.SIGINT)
     try:
         bridge.proc.wait(10)
     except subprocess.TimeoutExpired:
@@ -116,9 +117,12 @@ def _run_episodes(args, mode: str, out: Path, bag: Path, logs: Path, env: dict, 
     bridge = None
     try:
         bridge = _start_live(args, env, logs) if args.live else None
-        result = run_episode_full(args, args.controller, mode, bag, logs, env)
+        def on_stop() -> None:   # the bridge stops together with the rig's processes
+            if bridge is not None and bridge.proc.poll() is None:
+                bridge.proc.send_signal(signal.SIGINT)
+        result = run_episode_full(args, args.controller, mode, bag, logs, env, on_stop=on_stop)
         for law in args.compare:
-            run_episode_full(args, law, mode, out / f'bag_{law}', out / f'logs_{law}', env)
+            run_episode_full(args, law, mode, out / f'bag_{law}', out / f'logs_{law}', env, on_stop=on_stop)
             bags.append(out / f'bag_{law}')
             labels.append(law)
     except KeyboardInterrupt:

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from ehss_common import containment
     proc = containment.popen(command(args), env=env)
     try:
-        return proc.wait()
+        return containment.exit_code(proc.wait())
     except KeyboardInterrupt:  # the terminal's Ctrl-C reached the bridge too
         proc.send_signal(signal.SIGINT)
-        return proc.wait()
+        return containment.exit_code(proc.wait())

@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     from ehss_common import containment
     proc = containment.popen([str(exe), *ros], env=env)
     try:
-        return proc.wait()
+        return containment.exit_code(proc.wait())
     except KeyboardInterrupt:  # the terminal's Ctrl-C reached the recorder too; let it finalise
         proc.send_signal(signal.SIGINT)
-        return proc.wait()
+        return containment.exit_code(proc.wait())

@@ -94,6 +94,12 @@ def popen(argv, **kwargs) -> subprocess.Popen:
     return subprocess.Popen(argv, **kwargs)
 
 
+def exit_code(returncode: int) -> int:
+    """A child's ``Popen.returncode`` as this process's exit code: a child killed by signal N (a negative
+    returncode) gives 128 + N, as a shell reports it (``sys.exit(-11)`` would exit 245)."""
+    return 128 - returncode if returncode < 0 else returncode
+
+
 def forward_stop_signals() -> dict:
     """SIGTERM and SIGHUP raise ``KeyboardInterrupt`` in the main thread, like SIGINT: a command
     stopped by a supervisor (SIGTERM) or a closed terminal (SIGHUP) runs the same clean-up as Ctrl-C

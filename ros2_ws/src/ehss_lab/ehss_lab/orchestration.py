@@ -20,7 +20,7 @@ from ehss_lab.runtime import ManagedProcess, executable, stop_together
 
 NS = '/ehss'
 #: how long a stopping run waits for the plant to pause before it stops the processes [s]
-PAUSE_ON_STOP_S = 0.5
+PAUSE_ON_STOP_S = 0.3
 
 
 @dataclass
@@ -444,13 +444,16 @@ def run_episode(args, controller: str, mode: str, bag: Path, logs: Path,
     return r['plant'], r['recorder'], r['wall_time']
 
 
-def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, env: dict[str, str]) -> dict:
+def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, env: dict[str, str],
+                     on_stop: Callable[[], None] | None = None) -> dict:
     """One recorded episode: recorder, plant and controller processes; returns the plant's, controller's
     and recorder's summaries, the nodes' ready reports and the wall time of the run (keys ``plant``,
     ``controller``, ``recorder``, ``ready``, ``wall_time``). Raises RuntimeError with the reason.
 
     ``args`` carries duration, timeout, disturbance, reference, plant_param and controller_param
-    (``EpisodeOptions`` or the demo's argparse Namespace); ``mode`` is 'realtime' or 'lockstep'."""
+    (``EpisodeOptions`` or the demo's argparse Namespace); ``mode`` is 'realtime' or 'lockstep'.
+    ``on_stop()`` is called when the run is stopped or fails, right after the plant is paused and as the
+    processes are told to stop (the demo stops its live bridge there, so that all end together)."""
     n_steps = int(round(args.duration / 1e-3))
     timeout = args.timeout or (args.duration * 3 + 60 if mode == 'realtime' else n_steps / 200 + 60)
     logs.mkdir(parents=True, exist_ok=True)
@@ -479,6 +482,8 @@ def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, en
         # first where it answers, then every process at once (gone in one grace period, not three)
         if orch is not None and isinstance(exc, KeyboardInterrupt):
             orch.pause_quietly()
+        if on_stop is not None:
+            on_stop()
         stop_together(reversed(procs), grace=10.0)
         if orch is not None:
             orch.close()

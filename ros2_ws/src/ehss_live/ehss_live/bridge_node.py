@@ -24,6 +24,7 @@ import concurrent.futures as cf
 import json
 import os
 import queue
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -471,18 +472,25 @@ def main(argv: list[str] | None = None) -> int:
     opts = _options(argv)
     prio = lower_priority(opts.nice, opts.sched_idle)
     rclpy.init(args=argv)
+    # SIGHUP (a closed terminal, a supervisor) is a clean stop like SIGTERM: ports closed, stats printed
+    signal.signal(signal.SIGHUP, lambda _s, _f: os.kill(os.getpid(), signal.SIGTERM))
     node = None
     try:
+        executor = SingleThreadedExecutor()   # before "live" is said: a stop right after it finds it built
         try:
             node = LiveBridge()
         except (ValueError, OSError, ParameterException) as exc:
             print(f'ehss_live: {exc}', file=sys.stderr, flush=True)
             return 2
+        except Exception as exc:  # noqa: BLE001 - any construction error is bad start-up input, said
+            if not rclpy.ok():   # a stop signal while it was built
+                return 0
+            print(f'ehss_live: cannot start: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
+            return 2
+        executor.add_node(node)
         urls = node.urls()
         print(json.dumps({'live': {**urls, 'priority': prio}}), flush=True)
         node.get_logger().info(f"Foxglove WebSocket: {urls['ws']} · dashboard: {urls['dashboard']} · {prio}")
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
         node.run(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -45,6 +45,9 @@ __all__ = ['LAB_TOPICS', 'PLANT_PARAMS_KEY', 'RUN_TOPICS', 'BagRecorder', 'Recor
 EXIT_NOTHING_RECORDED = 4
 #: exit code after a write error, or when another process removed or replaced the bag file
 EXIT_WRITE_FAILED = 1
+#: the longest drain after a stop signal [s]: what DDS still holds is written, and the process is gone
+#: within about 2 s of the signal (the drain ends earlier once 0.2 s pass without a message)
+STOP_DRAIN_S = 0.6
 
 LAB_TYPES = {
     'joint_states': 'sensor_msgs/msg/JointState',
@@ -496,8 +499,8 @@ class RecorderNode(Node):
                     ready.check(now)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        if self.context.ok():   # after a signal at most 1 s (the process must end soon), else 3 s
-            rec.drain(loop.once, limit=1.0 if self.stop else 3.0)
+        if self.context.ok():   # after a signal at most STOP_DRAIN_S (the process must end soon), else 3 s
+            rec.drain(loop.once, limit=STOP_DRAIN_S if self.stop else 3.0)
 
 
 class _ReadyNote:
