@@ -377,6 +377,13 @@ def _drive(orch: Orchestrator, args, controller: str, mode: str, n_steps: int, t
     composed = bool(getattr(args, 'composed', False))
     if not orch.spin_until(lambda: orch.matched(mode == 'lockstep', composed), 60, procs):
         raise RuntimeError(f'topics did not match within 60 s (see logs in {logs})')
+    # the recorder says ready once it has matched every run topic: before that the run would start
+    # unrecorded (a recorder slow to start on a loaded machine)
+    recorder = next((p for p in procs if p.name == 'recorder'), None)
+    if recorder is not None and not orch.spin_until(lambda: '"recorder_ready"' in recorder.output(), 60,
+                                                    procs):
+        print('  warning: the recorder did not say ready within 60 s: the bag may miss the start',
+              flush=True)
     orch.spin_until(lambda: False, 0.5, procs)  # the recorder's subscriptions and parameter snapshot
     # start the clock only once plant and controller say they are ready: every kernel compiled or loaded
     # from numba's cache (minutes on a cold cache) and the loops entered, so nothing compiles in the run

@@ -148,7 +148,18 @@ class BagRecorder:
         self.write_errors = 0
         self.error: str | None = None
         self.started = time.monotonic()
-        self.poll()
+        try:
+            self.poll()
+        except BaseException:   # a stop signal while it subscribes: the bag is finished, not left open
+            self._abandon()
+            raise
+
+    def _abandon(self) -> None:
+        """Finish the (empty or short) bag of a recorder that is stopped before it runs."""
+        try:
+            self.writer.close()
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
 
     # -- discovery
     def poll(self) -> None:
