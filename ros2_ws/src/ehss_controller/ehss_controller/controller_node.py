@@ -103,6 +103,7 @@ class ControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_jumps = self._diag_held = 0
         self._held_log = Throttle()   # a held state can repeat every tick: first 5, then 1 line a second
+        self._jump_log = Throttle()   # plant time jumps (two plants interleaved: every state)
         self.sub_state = None if composed else self.create_subscription(
             PlantState, 'plant_state', self._on_state_bytes, lab_sub_qos_from(cfg), raw=True)
         self.srv_reset = self.create_service(Trigger, 'ehss_controller/reset', self._on_reset)
@@ -325,20 +326,25 @@ class ControllerNode(Node):
         self._diag_jumps, self._diag_held = s.time_jumps, s.held
 
     def report_jumps(self) -> None:
-        """Log the plant-time jumps counted since the last look (first 5, then every 1000th; called every
-        5 ms from the loop, never per state): a plant restarted under this controller without a reset, or
-        a second plant publishing plant_state in this namespace."""
+        """Log the plant-time jumps counted since the last look (``Throttle``: the first 5 looks with new
+        jumps, then at most one line a second; called every 5 ms from the loop, never per state): a plant
+        restarted under this controller without a reset, or a second plant publishing plant_state in this
+        namespace."""
         s = self.session
         n0, n = self._jumps_reported, s.time_jumps
         self._jumps_reported = n
-        if n < n0 or s.last_jump is None or not (n0 < 5 or n // 1000 > n0 // 1000):
+        if n <= n0 or s.last_jump is None:
+            return
+        note = self._jump_log()
+        if note is None:
             return
         step, t0, t1 = s.last_jump
         back = t1 <= t0
         what = 'the law restarted fresh' if back else 'dt fallback used'
         self.get_logger().warning(f'plant time jumped {"back" if back else "ahead"} from {t0:.6g} s to '
                                   f'{t1:.6g} s (step {step}) without a controller reset: a plant reset or '
-                                  f'restarted, or a second plant in this namespace? {what} (#{n} time jumps)')
+                                  f'restarted, or a second plant in this namespace? {what} (#{n} time jumps)'
+                                  f'{note}')
 
     def check_publishers(self) -> None:
         """Another publisher of ``valve_command`` (a second controller in this namespace): an error log
