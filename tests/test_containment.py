@@ -493,3 +493,50 @@ def test_tune_process_pool_workers_end_with_it(sig, tmp_path: Path) -> None:
          '--out', str(tmp_path / 'tune')], sig, tmp_path / 'cli.log',
         lambda o, r: 'cycle 1/' in o and 'worker' in r)
     _check(sig, rc, out, tree, gone, survivors, 130, {'worker'}, 'tune --parallel processes')
+
+
+NODES_READY = {   # node -> (package, executable, extra arguments, what it says once it runs)
+    'plant': ('ehss_plant', 'plant', [], 'ready'),
+    'controller': ('ehss_controller', 'controller', [], 'ready'),
+    'tuner': ('ehss_tuner', 'tuner', [], 'tuner ready'),
+    'bridge': ('ehss_live', 'bridge', ['-p', 'port:=0', '-p', 'http_port:=0'], '{"live"'),
+    'recorder': ('ehss_record', 'recorder', [], 'recorder_ready'),
+}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', ['SIGHUP', 'SIGTERM'])
+@pytest.mark.parametrize('node', sorted(NODES_READY))
+def test_every_node_takes_sighup_and_sigterm_as_a_clean_stop(node, sig, lab_bag, tmp_path: Path) -> None:
+    """A closed terminal (SIGHUP) or a supervisor (SIGTERM) stops a node cleanly: exit 0, its summary, and
+    the recorder's bag finished (it once died on SIGHUP with "File end magic is invalid")."""
+    pkg, exe, extra, ready = NODES_READY[node]
+    ns = f'/pcsig_{node}'
+    args = ['--ros-args', '-r', f'__ns:={ns}', *extra]
+    source = None
+    if node == 'recorder':
+        bag = tmp_path / 'bag'
+        args = ['--ros-args', '-r', '__ns:=/pcrec', '-p', f'output:={bag}', '-p', 'topics:=[plant_state]',
+                '-p', 'expect:=[plant_state]']
+        source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
+                                                            'loop:=true'], lifetime=120)
+    proc = start_executable(pkg, exe, args, lifetime=180)
+    try:
+        end = time.monotonic() + 150
+        while ready not in proc.output() and proc.alive() and time.monotonic() < end:
+            time.sleep(0.1)
+        assert ready in proc.output(), proc.output()
+        time.sleep(1.0)
+        proc.send_signal(getattr(signal, sig))
+        rc = proc.proc.wait(60)
+    finally:
+        proc.stop()
+        if source is not None:
+            source.stop()
+    out = proc.output()
+    assert rc == 0 and 'Traceback' not in out, (rc, out)
+    if node == 'recorder':
+        n, finalised = _bag_messages(bag)
+        assert n > 0 and finalised and '{"recorder":' in out, (n, finalised, out)
+    elif node in ('plant', 'controller'):
+        assert f'ehss_{node} summary:' in out, out

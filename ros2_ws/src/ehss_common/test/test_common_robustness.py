@@ -73,8 +73,8 @@ def test_sigint_is_back_at_its_default_in_a_child_of_a_process_that_ignores_it()
         import signal, sys
         from ehss_common import containment
         signal.signal(signal.SIGINT, signal.SIG_IGN)   # a shell's background job
-        child = containment.popen([sys.executable, '-c', 'import signal; print(signal.getsignal(signal.SIGINT))'],
-                                  stdout=sys.stdout)
+        code = 'import signal; print(signal.getsignal(signal.SIGINT))'
+        child = containment.popen([sys.executable, '-c', code], stdout=sys.stdout)
         child.wait()
     ''')
     out, _ = parent.communicate(timeout=30)
