@@ -22,6 +22,8 @@
   <exec_depend>python3-distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-yaml</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>ehss_live</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

@@ -172,6 +172,11 @@ class ReplayNode(Node):
                                  clock_rate=p['clock_rate'])
         except BagError as exc:  # a bag that cannot be read at all: bad start-up input
             raise StartupError(str(exc)) from None
+        self.stopping = threading.Event()   # SIGINT/SIGTERM/SIGHUP: the replay loop ends, then the node
+
+    def ok(self) -> bool:
+        """Replay goes on: no stop signal, the context up."""
+        return not self.stopping.is_set() and self.context.ok()
 
     def run(self, executor: Any) -> int:
         """Replay (waiting for subscribers first if asked); the exit code: 3 when the bag was damaged."""
@@ -197,10 +202,12 @@ class ReplayNode(Node):
         return rc
 
     def _replay(self) -> None:
-        wait_subs, ok = self.cfg['wait_for_subscribers'], self.context.ok
+        wait_subs, ok = self.cfg['wait_for_subscribers'], self.ok
         if wait_subs > 0 and not self.player.wait_for_subscribers(wait_subs, self.cfg['wait_timeout'], ok):
             self.get_logger().warning(f'not every topic has {wait_subs} subscribers; replaying anyway')
         self.player.run(ok)
+        if self.stopping.is_set():   # stopped: the process ends now, acknowledged or not
+            return
         if not self.player.wait_acked(ACK_TIMEOUT):
             self.get_logger().warning(f'not every sample was acknowledged within {ACK_TIMEOUT:g} s: a '
                                       'subscriber may miss the last messages')
@@ -220,7 +227,10 @@ def _serve(executor: Any) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the replay node (parameters: bag, rate, loop, topics, clock_rate, wait_for_subscribers,
     wait_timeout)."""
-    return run_node('ehss_replay', ReplayNode, spin=lambda node, executor: node.run(executor), argv=argv)
+    # a stop signal only ends the replay loop: the context is shut down by run_node once the loop and the
+    # parameter thread are done (rclpy's handler shut it down under a publish and could crash the node)
+    return run_node('ehss_replay', ReplayNode, spin=lambda node, executor: node.run(executor), argv=argv,
+                    on_signal=lambda node: node.stopping.set())
 
 
 if __name__ == '__main__':
