@@ -13,6 +13,7 @@ starts composed rigs.
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import pytest
@@ -22,6 +23,8 @@ from rosutil import call_service, spin_until, start_executable
 pytestmark = pytest.mark.ros
 
 RIGS = ['/rigA', '/rigB']
+#: plant states of one episode of _goal (0.5 s at 1 kHz: steps 0 .. 500)
+EPISODE_STEPS = 500
 PLANT = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'disturbance:=constant', '-p',
          'dist_amplitude:=0.1', '-p', 'noise_position:=1e-5', '-p', 'seed:=3']
 
@@ -215,20 +218,36 @@ def test_a_rig_killed_mid_run_hands_its_episode_over_and_is_reported(rigs, one_r
     killed = {}
 
     def kill_rig_b(feedback) -> None:
-        # once the first phase is done, SIGKILL rig B's plant in the middle of one of its episodes
-        def busy() -> bool:
-            steps = c.steps['/rigB']
-            # early in the 500-step episode: the rig runs ~2,000 steps/s and this observer lags behind
-            # it, so a later kill could land after the episode's end (a dead idle rig is noticed only
-            # when it gets the next episode, which a run near its end may not hand it)
-            return any(f.evaluations >= 2 for f in feedback) and bool(steps) and 20 < steps[-1] < 200
+        # once the first phase is done, SIGKILL rig B's plant in the middle of one of its episodes, at a
+        # known step and while it is idle: rig B's controller is stopped (SIGSTOP), so the lockstep exchange
+        # freezes at the step the plant waits for, and the plant itself says where it is (get_state:
+        # step, waiting_for_command); it is killed when it froze inside an episode, else (between
+        # episodes, or in the priming exchange) the controller goes on and the next look is taken.
+        # The kill once relied on this test's own plant_state subscription to see rig B in an episode: that
+        # observer lags behind a rig at ~2,000 steps/s by hundreds of steps on a loaded machine (it was
+        # seen reporting step 397 of the previous episode while the plant waited at step 45 of the next),
+        # so the kill could land after the episode's end, outside anything the test controls.
+        from ehss_msgs.srv import GetPlantState
+        ctrl, plant = rigs['/rigB/controller'], rigs['/rigB/plant']
+        get_state = c.node.create_client(GetPlantState, '/rigB/ehss_plant/get_state')
         assert spin_until(executor, lambda: any(f.evaluations >= 2 for f in feedback), 120)
-        c.steps['/rigB'].clear()
-        assert spin_until(executor, busy, 120, step=0.002)
-        killed['step'] = c.steps['/rigB'][-1]
-        rigs['/rigB/plant'].kill()
-        rigs['/rigB/plant'].wait(10)
-        killed['at'] = time.monotonic()
+        for _ in range(200):
+            c.steps['/rigB'].clear()
+            assert spin_until(executor, lambda: bool(c.steps['/rigB']), 120, step=0.002)  # B publishes
+            ctrl.send_signal(signal.SIGSTOP)
+            try:
+                spin_until(executor, lambda: False, 0.1)   # the command in flight, if any, lands
+                st = call_service(executor, get_state, GetPlantState.Request(), timeout=30)
+                if st.waiting_for_command and 20 <= st.state.step < EPISODE_STEPS:   # inside an episode
+                    killed['step'] = int(st.state.step)
+                    plant.kill()
+                    plant.wait(10)
+                    killed['at'] = time.monotonic()
+                    return
+            finally:
+                ctrl.send_signal(signal.SIGCONT)
+            spin_until(executor, lambda: False, 0.05)
+        raise AssertionError('rig B was never caught inside an episode')
 
     c.set_tuner(episode_timeout=3.0)  # a dead rig is noticed after 3 s without a lockstep step
     try:
@@ -239,6 +258,8 @@ def test_a_rig_killed_mid_run_hands_its_episode_over_and_is_reported(rigs, one_r
     assert _history(res) == _history(one_rig)  # the handed-over episode ran on rig A: same result
     assert res.lost and all('/rigB' in text for text in res.lost), list(res.lost)
     assert any('handed back' in text for text in res.lost)
+    # the tuner saw the episode stop exactly where the plant was killed
+    assert any(f"at step {killed['step']} of {EPISODE_STEPS}" in text for text in res.lost), list(res.lost)
     assert fb[-1].rig_states[1] == 'dead' and fb[-1].rig_states[0] != 'dead'
     assert any('/rigB' in t for t in fb[-1].lost)
     assert math.isfinite(res.best_objective)
