@@ -20,6 +20,11 @@ from ehss_lab.runtime import (  # noqa: F401 - the tests' names for the runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 INSTALL = ROOT / 'ros2_ws' / 'install'
+#: lifetime [s] of the processes a module-scoped fixture starts: longer than any module runs on a slow
+#: host (conftest kills what a module leaves behind, so this only bounds a hung run). A fixed few minutes
+#: killed the rigs and the tuner of tests/test_tuner_rigs.py in the middle of its later tests when the
+#: module ran longer than that (a fresh clone compiling its kernels on a loaded machine).
+MODULE_LIFETIME = 1800.0
 
 
 def executable_path(pkg: str, exe: str) -> Path:

@@ -448,7 +448,7 @@ def lab_bag(tmp_path_factory) -> Path:
 def test_replay_loop_ends_with_it(sig, lab_bag: Path, tmp_path: Path) -> None:
     rc, out, tree, gone, survivors = _stop_run(
         ['replay', str(lab_bag), '--loop'], sig, tmp_path / 'cli.log',
-        lambda o, r: 'replay' in r, settle=1.5)
+        lambda o, r: '"replay_ready"' in o and 'replay' in r, settle=1.0)
     _check(sig, rc, out, tree, gone, survivors, 0, {'replay'}, 'replay --loop')
 
 

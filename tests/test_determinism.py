@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from rosutil import call_service, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -33,10 +33,11 @@ LAB = [f'{NS}/plant_state', f'{NS}/valve_command', f'{NS}/joint_states', f'{NS}/
 
 @pytest.fixture(scope='module')
 def rig():
-    procs = [start_executable('ehss_plant', 'plant', ['--ros-args', *SCENARIO], lifetime=170),
+    procs = [start_executable('ehss_plant', 'plant', ['--ros-args', *SCENARIO], lifetime=MODULE_LIFETIME),
              start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'qos_depth:=2000'],
-                              lifetime=170),
-             start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false'], lifetime=170)]
+                              lifetime=MODULE_LIFETIME),
+             start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false'],
+                              lifetime=MODULE_LIFETIME)]
     yield procs
     for p in procs:
         p.stop()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from rosutil import ROOT, ManagedProcess, call_service, ros_env, start_executable
+from rosutil import MODULE_LIFETIME, ROOT, ManagedProcess, call_service, ros_env, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -47,13 +47,13 @@ def rig():
     """Realtime plant + PID controller + bridge (ephemeral ports); yields the bridge's URLs."""
     plant = start_executable('ehss_plant', 'plant', [
         '--ros-args', '-p', 'mode:=realtime', '-p', 'watchdog_timeout:=0.5',
-        '-p', 'diagnostics_period:=0.5'], lifetime=240.0)
+        '-p', 'diagnostics_period:=0.5'], lifetime=MODULE_LIFETIME)
     ctrl = start_executable('ehss_controller', 'controller', ['--ros-args', '-p', 'controller:=pid'],
-                            lifetime=240.0)
+                            lifetime=MODULE_LIFETIME)
     # the user's command (tools/ehss live), which starts the installed bridge at a lower priority
     bridge = ManagedProcess([str(ROOT / 'tools' / 'ehss'), 'live', '--port', '0', '--http-port', '0',
                              '--rate', str(RATE)], ros_env(), Path(os.environ['ROS_LOG_DIR']) / 'live.log',
-                            lifetime=240.0)
+                            lifetime=MODULE_LIFETIME)
     try:
         urls = json.loads(_wait_output(bridge, '{"live"', 30.0))['live']
         yield {'ws': urls['ws'], 'dashboard': urls['dashboard'], 'bridge': bridge, 'plant': plant,

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rosutil import ROOT, call_service, param_msg, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, ROOT, call_service, param_msg, spin_until, start_executable
 
 sys.path.insert(0, str(ROOT / 'tools'))
 
@@ -136,16 +136,16 @@ def test_resim_names_a_cut_bag_as_cut_wherever_it_is_cut(tmp_path: Path, capsys)
 def lab():
     procs = {
         'rt_plant': start_executable('ehss_plant', 'plant', ['--ros-args', '-r', f'__ns:={RT}', '-p',
-                                                             'mode:=realtime'], lifetime=240),
+                                                             'mode:=realtime'], lifetime=MODULE_LIFETIME),
         'rt_ctrl': start_executable('ehss_controller', 'controller', ['--ros-args', '-r', f'__ns:={RT}'],
-                                    lifetime=240),
+                                    lifetime=MODULE_LIFETIME),
         'ls_plant': start_executable('ehss_plant', 'plant', ['--ros-args', '-r', f'__ns:={LS}', '-p',
                                                              'mode:=lockstep', '-p', 'paused:=true'],
-                                     lifetime=240),
+                                     lifetime=MODULE_LIFETIME),
         'ls_ctrl': start_executable('ehss_controller', 'controller', ['--ros-args', '-r', f'__ns:={LS}'],
-                                    lifetime=240),
+                                    lifetime=MODULE_LIFETIME),
         'tuner': start_executable('ehss_tuner', 'tuner', ['--ros-args', '-r', '__ns:=/oc', '-p',
-                                                          'progress:=false'], lifetime=240)}
+                                                          'progress:=false'], lifetime=MODULE_LIFETIME)}
     yield procs
     for p in procs.values():
         p.stop()

@@ -28,7 +28,7 @@ from ehss_msgs.srv import GetPlantState, ResetPlant, SetPlantState, StepPlant
 from ehss_plant import model as m
 from ehss_plant.model import PlantParams
 from ehss_plant.scenario import draw_streams
-from rosutil import INSTALL, call_service, spin_until, start_executable, wait_for_match
+from rosutil import INSTALL, MODULE_LIFETIME, call_service, spin_until, start_executable, wait_for_match
 
 pytestmark = pytest.mark.ros
 
@@ -154,7 +154,7 @@ def lockstep(context, tmp_path_factory):
         args += _ros_arg(k, v)
     summary = tmp_path_factory.mktemp('plant') / 'lockstep_summary.json'
     args += _ros_arg('summary_path', str(summary))
-    proc = start_executable('ehss_plant', 'plant', args, lifetime=170.0)
+    proc = start_executable('ehss_plant', 'plant', args, lifetime=MODULE_LIFETIME)
     h = Harness(context, 'test_lockstep_answerer')
     try:
         h.wait_connected()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from rosutil import call_service, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -112,11 +112,12 @@ PLANT_ARGS = ['--ros-args', '-p', 'mode:=lockstep', '-p', 'paused:=true']
 
 @pytest.fixture(scope='module')
 def hil_rig():
-    procs = {'plant': start_executable('ehss_plant', 'plant', PLANT_ARGS, lifetime=200),
-             'controller': start_executable('ehss_controller', 'controller', lifetime=200),
+    procs = {'plant': start_executable('ehss_plant', 'plant', PLANT_ARGS, lifetime=MODULE_LIFETIME),
+             'controller': start_executable('ehss_controller', 'controller', lifetime=MODULE_LIFETIME),
              'tuner': start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false', '-p',
                                                                'episode_timeout:=4.0', '-p',
-                                                               'step_timeout:=0.003'], lifetime=200)}
+                                                               'step_timeout:=0.003'],
+                                       lifetime=MODULE_LIFETIME)}
     yield procs
     for p in procs.values():
         p.stop()

@@ -20,7 +20,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rosutil import ROOT, call_service, param_msg, spin_until, start_executable, wait_for_match
+from rosutil import (
+    MODULE_LIFETIME,
+    ROOT,
+    call_service,
+    param_msg,
+    spin_until,
+    start_executable,
+    wait_for_match,
+)
 
 NS = '/ehss'
 PS, VC, REF = f'{NS}/plant_state', f'{NS}/valve_command', f'{NS}/reference'
@@ -32,12 +40,12 @@ def rig(tmp_path_factory):
     bag = tmp_path_factory.mktemp('rel_input') / 'rec'
     procs = {
         'plant': start_executable('ehss_plant', 'plant', ['--ros-args', '-p', 'mode:=lockstep', '-p',
-                                                          'paused:=true'], lifetime=240),
-        'controller': start_executable('ehss_controller', 'controller', lifetime=240),
+                                                          'paused:=true'], lifetime=MODULE_LIFETIME),
+        'controller': start_executable('ehss_controller', 'controller', lifetime=MODULE_LIFETIME),
         'tuner': start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false'],
-                                  lifetime=240),
+                                  lifetime=MODULE_LIFETIME),
         'recorder': start_executable('ehss_record', 'recorder', ['--ros-args', '-p', f'output:={bag}'],
-                                     lifetime=240),
+                                     lifetime=MODULE_LIFETIME),
     }
     yield procs
     for p in procs.values():

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rosutil import call_service, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -22,9 +22,10 @@ def rig():
     procs = [
         start_executable('ehss_plant', 'plant', ['--ros-args', '-p', 'mode:=lockstep', '-p',
                                                  'disturbance:=constant', '-p', 'dist_amplitude:=0.1'],
-                         lifetime=240),
-        start_executable('ehss_controller', 'controller', lifetime=240),
-        start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false'], lifetime=240),
+                         lifetime=MODULE_LIFETIME),
+        start_executable('ehss_controller', 'controller', lifetime=MODULE_LIFETIME),
+        start_executable('ehss_tuner', 'tuner', ['--ros-args', '-p', 'progress:=false'],
+                         lifetime=MODULE_LIFETIME),
     ]
     yield procs
     for p in procs:

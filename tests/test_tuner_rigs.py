@@ -18,7 +18,7 @@ import time
 
 import pytest
 
-from rosutil import call_service, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -30,7 +30,8 @@ PLANT = ['-p', 'mode:=lockstep', '-p', 'paused:=true', '-p', 'disturbance:=const
 
 
 def _plant(ns: str):
-    return start_executable('ehss_plant', 'plant', ['--ros-args', '-r', f'__ns:={ns}', *PLANT], lifetime=240)
+    return start_executable('ehss_plant', 'plant', ['--ros-args', '-r', f'__ns:={ns}', *PLANT],
+                            lifetime=MODULE_LIFETIME)
 
 
 @pytest.fixture(scope='module')
@@ -39,10 +40,11 @@ def rigs():
     for ns in RIGS:
         procs[f'{ns}/plant'] = _plant(ns)
         procs[f'{ns}/controller'] = start_executable('ehss_controller', 'controller',
-                                                     ['--ros-args', '-r', f'__ns:={ns}'], lifetime=240)
+                                                     ['--ros-args', '-r', f'__ns:={ns}'],
+                                                     lifetime=MODULE_LIFETIME)
     # episode_timeout 10 s: a controller's first answer loads its JIT cache (seconds on a loaded machine)
     args = ['--ros-args', '-r', '__ns:=/rigtuner', '-p', 'progress:=false', '-p', 'episode_timeout:=10.0']
-    procs['tuner'] = start_executable('ehss_tuner', 'tuner', args, lifetime=240)
+    procs['tuner'] = start_executable('ehss_tuner', 'tuner', args, lifetime=MODULE_LIFETIME)
     yield procs
     for p in procs.values():
         p.stop()
@@ -157,7 +159,8 @@ def test_two_rigs_give_the_one_rig_result_and_report_per_rig_progress(rigs, one_
 @pytest.fixture(scope='module')
 def composed_rig(rigs):
     """A composed rig (``ehss_controller rig``: plant + controller in one process) in /rigC, same plant."""
-    p = start_executable('ehss_controller', 'rig', ['--ros-args', '-r', '__ns:=/rigC', *PLANT], lifetime=240)
+    p = start_executable('ehss_controller', 'rig', ['--ros-args', '-r', '__ns:=/rigC', *PLANT],
+                         lifetime=MODULE_LIFETIME)
     yield '/rigC'
     p.stop()
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from rosutil import call_service, spin_until, start_executable
+from rosutil import MODULE_LIFETIME, call_service, spin_until, start_executable
 
 pytestmark = pytest.mark.ros
 
@@ -31,15 +31,16 @@ PLANT_STATE = {'paused': True, 'max_steps': 7}
 def _tuner(*extra: str, ns: str = NS):
     args = ['--ros-args', '-r', f'__ns:={ns}', '-p', 'progress:=false', '-p', f'plant_namespace:={NS}',
             *extra]
-    return start_executable('ehss_tuner', 'tuner', args, lifetime=200)
+    return start_executable('ehss_tuner', 'tuner', args, lifetime=MODULE_LIFETIME)
 
 
 @pytest.fixture(scope='module')
 def rig():
     procs = {'plant': start_executable('ehss_plant', 'plant', ['--ros-args', *NSARGS, '-p', 'mode:=lockstep',
-                                                               '-p', 'paused:=true'], lifetime=200),
+                                                               '-p', 'paused:=true'],
+                                       lifetime=MODULE_LIFETIME),
              'controller': start_executable('ehss_controller', 'controller', ['--ros-args', *NSARGS],
-                                            lifetime=200),
+                                            lifetime=MODULE_LIFETIME),
              'tuner': _tuner('-p', 'episode_timeout:=5.0')}
     yield procs
     for p in procs.values():

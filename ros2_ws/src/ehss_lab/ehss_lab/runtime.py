@@ -269,6 +269,7 @@ class ManagedProcess:
         self.pid = self.proc.pid
         self.killed_by_watchdog = False
         self._timer = None
+        self._lifetime = lifetime
         if lifetime is not None:
             self._timer = threading.Timer(lifetime, self._expire)
             self._timer.daemon = True
@@ -278,6 +279,14 @@ class ManagedProcess:
         if self.proc.poll() is None:
             self.killed_by_watchdog = True
             self.proc.kill()
+            note = (f'{self.name} (pid {self.pid}) killed by its lifetime watchdog after '
+                    f'{self._lifetime:g} s (a run longer than its lifetime: raise the lifetime, or it hung)')
+            print(f'ehss_lab.runtime: {note}', file=sys.stderr, flush=True)
+            try:   # in its own log too, where a failing test looks
+                with open(self.log_path, 'ab') as fh:
+                    fh.write(f'\n[ehss_lab.runtime] {note}\n'.encode())
+            except OSError:
+                pass
 
     @property
     def returncode(self) -> int | None:
