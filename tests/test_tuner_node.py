@@ -267,5 +267,6 @@ def test_tune_on_model_confirms_with_hil_and_cancel_works(rig, ros_context, tmp_
     long_goal = Tune.Goal(**{**{k: getattr(goal, k) for k in goal.get_fields_and_field_types()},
                              'duration': 2.0, 'max_cycles': 1000, 'output_dir': str(tmp_path / 'cancel')})
     status, res, fb = _tune(executor, action, long_goal, cancel_after_feedback=True)
-    assert status == 5 and res.result.error_message == 'cancelled'  # CANCELED
+    # CANCELED, with the best found so far (issue 24: a cancelled tune reports its best so far)
+    assert status == 5 and res.result.error_message.startswith('cancelled: best so far '), res.result
     assert 1 <= res.cycles < 1000 and math.isfinite(res.best_objective)
