@@ -258,15 +258,16 @@ def test_recorders_claim_their_output_and_one_that_saw_nothing_says_so(tmp_path:
     from ehss_record.recorder_node import EXIT_NOTHING_RECORDED
     out = tmp_path / 'bag'
     args = ['--ros-args', '-r', '__ns:=/oc_none', '-p', f'output:={out}', '-p', 'overwrite:=true']
-    first = start_executable('ehss_record', 'recorder', [*args, '-p', 'duration:=4.0'], lifetime=120)
+    # the first records until it is stopped (a duration could end it before a slow second one starts)
+    first = start_executable('ehss_record', 'recorder', args, lifetime=300)
     try:
-        assert _wait_output(first, 'recorder_started', 60), first.output()
-        second = start_executable('ehss_record', 'recorder', [*args, '-p', 'duration:=2.0'], lifetime=120)
-        rc2 = second.proc.wait(120)
+        assert _wait_output(first, 'recorder_started', 120), first.output()
+        second = start_executable('ehss_record', 'recorder', [*args, '-p', 'duration:=2.0'], lifetime=300)
+        rc2 = second.proc.wait(240)
         assert rc2 == EXIT_BAD_INPUT and 'is being written' in second.output(), second.output()
-        rc1 = first.proc.wait(120)
+        assert first.alive()
     finally:
-        first.stop()
+        rc1 = first.stop()
     text = first.output()
     assert rc1 == EXIT_NOTHING_RECORDED and 'recorded no messages' in text, text
     assert json.loads(text[text.index('{"recorder":'):].splitlines()[0])['recorder']['messages'] == 0
