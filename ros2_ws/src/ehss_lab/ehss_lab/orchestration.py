@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from ehss_lab import procstat
-from ehss_lab.runtime import ManagedProcess, executable
+from ehss_lab.runtime import ManagedProcess, executable, stop_together
 
 NS = '/ehss'
+#: how long a stopping run waits for the plant to pause before it stops the processes [s]
+PAUSE_ON_STOP_S = 0.3
 
 
 @dataclass
@@ -109,7 +111,10 @@ class Orchestrator:
 
         self.ns = namespace
         self.context = rclpy.Context()
-        rclpy.init(args=[], context=self.context)  # not sys.argv (a NAME:=VALUE flag is no remap)
+        from rclpy.signals import SignalHandlerOptions
+        # not sys.argv (a NAME:=VALUE flag is no remap); no rclpy signal handlers: SIGINT/SIGTERM/SIGHUP
+        # raise KeyboardInterrupt (tools/ehss main), so the caller's clean-up runs with ROS still up
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(node_name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -224,16 +229,25 @@ class Orchestrator:
         if res.result.result != Result.RESULT_OK:
             raise RuntimeError(f'plant reset failed: {res.result.error_message}')
 
-    def set_plant(self, name: str, value) -> None:
+    def set_plant(self, name: str, value, timeout: float = 10.0) -> None:
         """Set a boolean plant parameter; RuntimeError with the plant's reason when it refuses."""
         from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
         from rcl_interfaces.srv import SetParameters
 
         v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=bool(value))
         res = self.call(SetParameters, f'{self.ns}/ehss_plant/set_parameters',
-                        SetParameters.Request(parameters=[Parameter(name=name, value=v)]))
+                        SetParameters.Request(parameters=[Parameter(name=name, value=v)]), timeout)
         if not res.results[0].successful:
             raise RuntimeError(f'plant refused {name} = {value}: {res.results[0].reason}')
+
+    def pause_quietly(self, timeout: float = PAUSE_ON_STOP_S) -> bool:
+        """Pause the plant (the first step of a stop: the valve holds, nothing moves); False when it does
+        not answer within ``timeout`` s (it may be gone already). Never raises."""
+        try:
+            self.set_plant('paused', True, timeout)
+            return True
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            return False
 
     def close(self) -> None:
         import rclpy
@@ -363,6 +377,13 @@ def _drive(orch: Orchestrator, args, controller: str, mode: str, n_steps: int, t
     composed = bool(getattr(args, 'composed', False))
     if not orch.spin_until(lambda: orch.matched(mode == 'lockstep', composed), 60, procs):
         raise RuntimeError(f'topics did not match within 60 s (see logs in {logs})')
+    # the recorder says ready once it has matched every run topic: before that the run would start
+    # unrecorded (a recorder slow to start on a loaded machine)
+    recorder = next((p for p in procs if p.name == 'recorder'), None)
+    if recorder is not None and not orch.spin_until(lambda: '"recorder_ready"' in recorder.output(), 60,
+                                                    procs):
+        print('  warning: the recorder did not say ready within 60 s: the bag may miss the start',
+              flush=True)
     orch.spin_until(lambda: False, 0.5, procs)  # the recorder's subscriptions and parameter snapshot
     # start the clock only once plant and controller say they are ready: every kernel compiled or loaded
     # from numba's cache (minutes on a cold cache) and the loops entered, so nothing compiles in the run
@@ -430,13 +451,16 @@ def run_episode(args, controller: str, mode: str, bag: Path, logs: Path,
     return r['plant'], r['recorder'], r['wall_time']
 
 
-def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, env: dict[str, str]) -> dict:
+def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, env: dict[str, str],
+                     on_stop: Callable[[], None] | None = None) -> dict:
     """One recorded episode: recorder, plant and controller processes; returns the plant's, controller's
     and recorder's summaries, the nodes' ready reports and the wall time of the run (keys ``plant``,
     ``controller``, ``recorder``, ``ready``, ``wall_time``). Raises RuntimeError with the reason.
 
     ``args`` carries duration, timeout, disturbance, reference, plant_param and controller_param
-    (``EpisodeOptions`` or the demo's argparse Namespace); ``mode`` is 'realtime' or 'lockstep'."""
+    (``EpisodeOptions`` or the demo's argparse Namespace); ``mode`` is 'realtime' or 'lockstep'.
+    ``on_stop()`` is called when the run is stopped or fails, right after the plant is paused and as the
+    processes are told to stop (the demo stops its live bridge there, so that all end together)."""
     n_steps = int(round(args.duration / 1e-3))
     timeout = args.timeout or (args.duration * 3 + 60 if mode == 'realtime' else n_steps / 200 + 60)
     logs.mkdir(parents=True, exist_ok=True)
@@ -460,9 +484,14 @@ def run_episode_full(args, controller: str, mode: str, bag: Path, logs: Path, en
         if not orch.spin_until(lambda: has_plant_parameters(bag), 15, procs):
             print('  warning: the recorder did not store the plant parameters (resim will use defaults)',
                   flush=True)
-    except BaseException:
-        for p in reversed(procs):
-            p.stop(10.0)
+    except BaseException as exc:
+        # a stop (SIGINT/SIGTERM/SIGHUP reach here as KeyboardInterrupt) or a failure: the plant paused
+        # first where it answers, then every process at once (gone in one grace period, not three)
+        if orch is not None and isinstance(exc, KeyboardInterrupt):
+            orch.pause_quietly()
+        if on_stop is not None:
+            on_stop()
+        stop_together(reversed(procs), grace=10.0)
         if orch is not None:
             orch.close()
         raise

@@ -245,18 +245,15 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
 
 
 # ------------------------------------------------------------------------------------ processes
-def _sigint_default() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 class ManagedProcess:
     """A child process with its output in a log file, a bounded lifetime and an escalating stop.
 
     ``stop()`` sends SIGINT, then SIGTERM, then SIGKILL, waiting ``grace`` seconds after each. With a
     ``lifetime`` [s], a watchdog kills the process when it runs longer, so a hung node never outlives its
     run. The child gets its own session (a Ctrl-C at the terminal reaches only the parent, which stops the
-    children in order), and SIGINT back at its default when this process ignores it (a shell's background
-    job does), or rclpy would never see the SIGINT that ``stop()`` sends.
+    children in order), SIGINT back at its default when this process ignores it (a shell's background
+    job does), or rclpy would never see the SIGINT that ``stop()`` sends, and the kernel's parent-death
+    signal (SIGTERM when this process dies, even by SIGKILL: ``ehss_common.containment``).
     """
 
     def __init__(self, argv: Sequence[str], env: dict[str, str] | None, log_path: Path | str,
@@ -266,13 +263,13 @@ class ManagedProcess:
         self.log_path = Path(log_path)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        preexec = _sigint_default if signal.getsignal(signal.SIGINT) == signal.SIG_IGN else None
-        self.proc = subprocess.Popen(self.argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True,
-                                     preexec_fn=preexec)
+        from ehss_common import containment
+        self.proc = containment.popen(self.argv, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, cwd=cwd, start_new_session=True)
         self.pid = self.proc.pid
         self.killed_by_watchdog = False
         self._timer = None
+        self._lifetime = lifetime
         if lifetime is not None:
             self._timer = threading.Timer(lifetime, self._expire)
             self._timer.daemon = True
@@ -282,6 +279,14 @@ class ManagedProcess:
         if self.proc.poll() is None:
             self.killed_by_watchdog = True
             self.proc.kill()
+            note = (f'{self.name} (pid {self.pid}) killed by its lifetime watchdog after '
+                    f'{self._lifetime:g} s (a run longer than its lifetime: raise the lifetime, or it hung)')
+            print(f'ehss_lab.runtime: {note}', file=sys.stderr, flush=True)
+            try:   # in its own log too, where a failing test looks
+                with open(self.log_path, 'ab') as fh:
+                    fh.write(f'\n[ehss_lab.runtime] {note}\n'.encode())
+            except OSError:
+                pass
 
     @property
     def returncode(self) -> int | None:
@@ -346,6 +351,22 @@ class ManagedProcess:
 
 def stop_all(procs: Iterable[ManagedProcess], grace: float = 5.0) -> dict[str, int]:
     """Stop processes in the given order; their exit codes by name."""
+    return {p.name: p.stop(grace) for p in procs}
+
+
+def stop_together(procs: Iterable[ManagedProcess], grace: float = 5.0) -> dict[str, int]:
+    """Stop processes at once (SIGINT to all, then SIGTERM, then SIGKILL to those left, ``grace`` s
+    apart): what ends together is gone in one grace period, not one per process. Exit codes by name."""
+    procs = list(procs)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        left = [p for p in procs if p.alive()]
+        if not left:
+            break
+        for p in left:
+            p.send_signal(sig)
+        end = time.monotonic() + grace
+        while any(p.alive() for p in left) and time.monotonic() < end:
+            time.sleep(0.02)
     return {p.name: p.stop(grace) for p in procs}
 
 

@@ -41,7 +41,7 @@ from ehss_msgs.msg import ControllerState, PlantState, Reference, Result, ValveC
 from ehss_msgs.srv import ResetPlant
 
 from .episodes import Cancelled, EpisodeError, EpisodeSpec
-from .rigs import EpisodePlan, RigError, RigProgress, normalise_namespace, open_episode_bag
+from .rigs import EpisodePlan, RigError, RigProgress, RigUnusable, normalise_namespace, open_episode_bag
 
 __all__ = ['Rig', 'HilEvaluator', 'MAX_ATTEMPTS']
 
@@ -55,6 +55,9 @@ COLLECT_POLL_S = 0.002
 READY_NODES = ('ehss_plant', 'ehss_controller')
 #: how long a rig whose services exist may take to say ready [s] (loading its kernels on a loaded machine)
 STARTUP_S = 60.0
+#: the bound of every call while the tuner is stopping (SIGINT/SIGTERM/SIGHUP, its parent died) [s]: the
+#: rig may be going down with it, and the process must be gone within about 2 s
+HURRY_S = 0.3
 
 
 def param_msg(name: str, value):
@@ -126,8 +129,9 @@ class Rig:
     """
 
     def __init__(self, namespace: str, *, context=None, timeout: float = 10.0, step_timeout: float = 0.02,
-                 cancel: Callable[[], bool] | None = None) -> None:
+                 cancel: Callable[[], bool] | None = None, hurry: Callable[[], bool] | None = None) -> None:
         self.ns = normalise_namespace(namespace)
+        self.hurry = hurry or (lambda: False)   # true: every call bounded by HURRY_S (the tuner stops)
         self.name = self.ns or '/'
         self.timeout = float(timeout)
         self.step_timeout = float(step_timeout)
@@ -268,11 +272,12 @@ class Rig:
     def _call(self, client, request, what: str):
         """The answer to ``request`` within ``self.timeout`` s (RigError otherwise; a read-only request is
         sent again: ``ehss_common.services.call``)."""
-        if not client.wait_for_service(timeout_sec=min(self.timeout, 5.0)):
+        timeout = min(self.timeout, HURRY_S) if self.hurry() else self.timeout
+        if not client.wait_for_service(timeout_sec=min(timeout, 5.0)):
             raise RigError(f'{what}: service {client.srv_name} not available')
-        res = services.call(client, request, lambda fut, t: self._spin_until(fut.done, t), self.timeout)
+        res = services.call(client, request, lambda fut, t: self._spin_until(fut.done, t), timeout)
         if res is None:
-            raise RigError(f'{what}: no answer from {client.srv_name} within {self.timeout} s')
+            raise RigError(f'{what}: no answer from {client.srv_name} within {timeout} s')
         return res
 
     def _set(self, client, params: dict, what: str) -> None:
@@ -526,7 +531,8 @@ class HilEvaluator:
     def __init__(self, names: Sequence[str], spec: EpisodeSpec, *, rigs: Sequence[str] = ('/ehss',),
                  context=None, timeout: float = 10.0, step_timeout: float = 0.02,
                  cancel: Callable[[], bool] | None = None, max_steps: int | None = None,
-                 in_process: bool = False) -> None:
+                 in_process: bool = False, holder: str = 'ehss_tuner',
+                 hurry: Callable[[], bool] | None = None) -> None:
         if not rigs:
             raise ValueError('no rigs given')
         spaces = [normalise_namespace(r) for r in rigs]
@@ -541,7 +547,7 @@ class HilEvaluator:
             self.rigs = [InProcessRig(spec, ns, context=context, cancel=self.cancel) for ns in spaces]
         else:
             self.rigs = [Rig(ns, context=context, timeout=timeout, step_timeout=step_timeout,
-                             cancel=self.cancel) for ns in spaces]
+                             cancel=self.cancel, hurry=hurry) for ns in spaces]
         self.errors: list[str] = []
         self.lost: list[tuple[str, str]] = []
         self.notes: list[str] = []
@@ -551,29 +557,57 @@ class HilEvaluator:
         self.rows: list[dict] = []  # the last batch's episodes (metrics, rig, steps, wall_time, lockstep_s)
         self.batch_done = 0      # candidates of the running batch finished
         self.batch_size = 0
+        self._claims: dict = {}  # rig name -> ehss_common.locks.Claim while open
+        self.holder = holder     # who claims the rigs (said to a second client)
 
     # ----------------------------------------------------------------- run set-up / tear-down
     def open(self, laws_used: Sequence[str] | None = None, wait: float = 5.0) -> None:
-        """Check the rigs, compare their plant parameters and snapshot them; RigError if none answers."""
+        """Claim the rigs, check them, compare their plant parameters and snapshot them; RigUnusable if
+        none can run an episode (claimed by another HIL client, not answering, plant not in lockstep)."""
         laws_used = list(laws_used or [self.spec.law])
         ready, params = [], {}
         for rig in self.rigs:
-            why = rig.not_ready(timeout=wait)
+            why = self._claim(rig) or rig.not_ready(timeout=wait)
             if why:
                 self._mark_dead(rig, why)
                 continue
             try:
-                params[rig.name] = rig.plant_parameters()
+                pp = rig.plant_parameters()
+                if pp.get('mode') != 'lockstep':
+                    self._mark_dead(rig, f"plant mode on {rig.name} is {pp.get('mode')!r}; HIL episodes need "
+                                         'mode:=lockstep (restart the plant with -p mode:=lockstep)')
+                    continue
+                params[rig.name] = pp
                 rig.take_snapshot(laws_used)
                 ready.append(rig)
             except EpisodeError as exc:
                 self._mark_dead(rig, str(exc))
         if not ready:
-            raise RigError('no rig answers: ' + '; '.join(f'{ns}: {why}' for ns, why in self.lost))
+            self._release_claims()
+            raise RigUnusable('no rig can run an episode: '
+                              + '; '.join(f'{ns}: {why}' for ns, why in self.lost))
         why = _plant_mismatch(params)
         if why:
             self.close()
             raise EpisodeError(why)
+
+    def _claim(self, rig) -> str:
+        """Claim ``rig`` for this run ('' when done, else who holds it): one HIL client per rig at a time
+        (``ehss_common.locks``: released when this process ends, however it ends)."""
+        from ehss_common.locks import Claim, ClaimError, domain_key
+        try:
+            self._claims[rig.name] = Claim.take('rig', domain_key(rig.name),
+                                                f'a HIL run of {self.holder}')
+        except ClaimError as exc:
+            return f'{exc}: another tuner (or HIL client) is driving this rig'
+        except OSError as exc:
+            return f'cannot claim rig {rig.name}: {exc}'
+        return ''
+
+    def _release_claims(self) -> None:
+        for claim in self._claims.values():
+            claim.release()
+        self._claims = {}
 
     def close(self) -> str:
         """Restore every rig's snapshot and destroy the clients; returns the restore problems ('' if none)."""
@@ -584,6 +618,7 @@ class HilEvaluator:
                 problems.append(f'{rig.name}: {why}')
             rig.close()
         self.rigs = []
+        self._release_claims()
         return ('could not restore ' + '; '.join(problems)) if problems else ''
 
     def __enter__(self) -> HilEvaluator:
