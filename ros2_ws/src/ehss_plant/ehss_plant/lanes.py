@@ -11,8 +11,10 @@ differs:
 - the attempts run in rounds; in a round each stage is computed for all lanes still working before the
   next stage starts (stage-major). The stage loops run over contiguous columns of one workspace array,
   branch-free where it matters (selects, ``ktanh``), with every parameter a loop invariant (the constants
-  tuple), so the compiler turns them into SIMD code (4 lanes per AVX2 instruction), and lanes being
-  independent, the CPU overlaps the latency of one lane's square root and divisions with the others';
+  tuple). For a plain plant (``model.plain_plant``: no spool lag, no temperature profile, no sine
+  disturbance) they call ``model._f_plain_i``, which has no library call, and the compiler turns them
+  into SIMD code (4 lanes per AVX2 instruction); otherwise they call ``_f`` (its exp/sin calls keep them
+  scalar), and lanes being independent, the CPU still overlaps one lane's latencies with the others';
 - the working lanes are kept in a dense prefix of the workspace's columns: a lane that reaches the end of
   the interval writes its result out and the last working lane moves into its column, so finished lanes
   cost nothing in the rounds that follow.
