@@ -105,7 +105,11 @@ def test_running_recorder_and_replay_describe_their_parameters_and_refuse_change
         for p in (rec, rep):
             assert p.poll() is None, p.output()[-2000:]
             p.send_signal(signal.SIGINT)
-        assert rec.wait(30) == 0 and '{"recorder":' in rec.output(), rec.output()[-2000:]
+        # the replay never starts (it waits for 5 subscribers), so the recorder saw nothing: it says so
+        # and exits EXIT_NOTHING_RECORDED (docs/reliability.md), not 0
+        from ehss_record.recorder_node import EXIT_NOTHING_RECORDED
+        assert rec.wait(30) == EXIT_NOTHING_RECORDED and '{"recorder":' in rec.output(), rec.output()[-2000:]
+        assert 'recorded no messages' in rec.output(), rec.output()[-2000:]
         assert rep.wait(30) == 0 and '{"replay":' in rep.output(), rep.output()[-2000:]
     finally:
         rec.stop()

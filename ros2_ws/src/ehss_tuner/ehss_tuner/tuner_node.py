@@ -67,8 +67,8 @@ class TunerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('ehss_tuner', namespace=kwargs.pop('namespace', '/ehss'), **kwargs)
-        self._claim = self._claim_name()
         declare(self, TABLE)   # start-up values validated (StartupError -> exit 2 with the reason)
+        self._claim = self._claim_name()   # after the values: a bad value is refused for itself
         watch(self, TABLE)     # run-time changes validated with a reason; values are read when used
         self._busy = threading.Lock()
         self.stopping = threading.Event()   # set on SIGINT/SIGTERM: running work stops and restores the lab
