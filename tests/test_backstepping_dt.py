@@ -275,8 +275,14 @@ def test_node_runs_backstepping_dt_from_its_yaml(ros_context):
             msg.step, msg.time = k, k * plant.dt
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
             msg.position, msg.velocity, msg.load_pressure = pos, vel, prs
-            pub.publish(msg)
-            assert spin_until(executor, lambda: k in cmds, 10.0), f'no command for step {k}\n{proc.output()}'
+            # the controller's readers are best effort (issue 25): a state sent before its subscription is
+            # fully matched can be lost, so it is sent again until answered (the controller answers a
+            # step once; a repeat is not a new step), as the plant node's lockstep republish does
+            for _ in range(20):
+                pub.publish(msg)
+                if spin_until(executor, lambda: k in cmds, 0.5):
+                    break
+            assert k in cmds, f'no command for step {k}\n{proc.output()}'
             xs.append(x.copy())
             us.append(cmds[k])
             x, h = plant_tick_carry(x, cmds[k], k * plant.dt, p, 0.0, h)
