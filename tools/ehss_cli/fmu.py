@@ -7,6 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ehss_cli.resim import parse_value  # NAME=VALUE text -> int, float, bool or str
+
 HELP = 'FMU plants: export the built-in plant as an FMU, or check an FMU for the plant node'
 
 
@@ -25,17 +27,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f'the fmu_{name} mapping (default {default!r})')
 
 
-def _value(text: str):
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    if text.lower() in ('true', 'false'):
-        return text.lower() == 'true'
-    return text
-
-
 def run(args: argparse.Namespace) -> int:
     if args.fmu_command == 'export':
         return _export(args)
@@ -52,7 +43,7 @@ def _export(args: argparse.Namespace) -> int:
         if name not in PlantParams.field_names():
             print(f'tools/ehss fmu export: unknown plant parameter {name!r}', file=sys.stderr)
             return 2
-        v = _value(val)
+        v = parse_value(val)
         changes[name] = tuple(float(x) for x in val.split(',')) if name == 'theta' else v
     try:
         params = PlantParams().replace(**changes)

@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'damaged or cut, the result covers what could be read)')
 
 
-def _value(text: str):
+def parse_value(text: str):
+    """A ``NAME=VALUE`` option's VALUE as int, float, bool (true/false) or the text itself."""
     for conv in (int, float):
         try:
             return conv(text)
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
             if name not in PlantParams.field_names():
                 print(f'tools/ehss resim: unknown plant parameter {name!r}', file=sys.stderr)
                 return EXIT_BAD_INPUT
-            changes[name] = _value(val)
+            changes[name] = parse_value(val)
         params = params.replace(**changes)
     try:
         res = resimulate(args.bag, params, namespace=args.namespace,
