@@ -114,10 +114,12 @@ def fastdds_profile(env: MutableMapping[str, str] | None = None) -> Path | None:
 def ros_env(extra: dict[str, str] | None = None, *, log_dir: Path | str | None = None,
             base: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a ROS child process: ``base`` (default: this process's environment), the
-    containment settings, unbuffered Python output, ``ROS_LOG_DIR = log_dir`` when given, then ``extra``."""
+    containment settings, unbuffered Python output, Python's fault handler (a crash in native code prints
+    the Python stack), ``ROS_LOG_DIR = log_dir`` when given, then ``extra``."""
     env = dict(os.environ if base is None else base)
     apply_containment(env)
     env.setdefault('PYTHONUNBUFFERED', '1')
+    env.setdefault('PYTHONFAULTHANDLER', '1')
     if log_dir is not None:
         env['ROS_LOG_DIR'] = str(log_dir)
     if extra:
@@ -232,6 +234,8 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
 
     A parent run's reservation is reused; else, with ``honour_explicit``, an id the user exported (not the
     env script's default); else a fresh id is reserved (keep the returned lease alive while the run lasts).
+    A fresh reservation also removes the Fast DDS shared-memory files that no process uses
+    (``ehss_common.dds_shm``).
     Raises ValueError for an explicit id that is not valid, RuntimeError when no id is free."""
     env = os.environ if env is None else env
     cur = env.get('ROS_DOMAIN_ID', '').strip()
@@ -241,6 +245,8 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
         return DomainChoice(parse_domain_id(cur), 'explicit')
     lease = reserve_domain(lock_dir=lock_dir)
     env['ROS_DOMAIN_ID'] = env[LEASE_VAR] = str(lease.domain_id)
+    from ehss_common.dds_shm import remove_unused
+    remove_unused()   # what SIGKILLed participants left in /dev/shm
     return DomainChoice(lease.domain_id, 'reserved', lease)
 
 
