@@ -8,6 +8,9 @@
 - No process outlives its test module: after each module, a process that still carries this run's
   ``EHSS_TEST_TMP`` in its environment (a node or tool the module started) is killed and the module
   errors (an orphaned replay node once kept publishing into the later tests' domain).
+- SIGINT is handled even when the suite was started as a script's background job (which starts with
+  SIGINT ignored, and every child would inherit that): the tests send SIGINT to the tools they start,
+  as a terminal's Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ _domain: runtime.DomainChoice | None = None  # holds the lease for the session
 
 def pytest_configure(config: pytest.Config) -> None:
     global _domain
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     runtime.apply_containment()
     # a test run always takes its own id (an id exported in the shell is someone's rig, not ours)
     _domain = runtime.use_run_domain(honour_explicit=False)
