@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from rosutil import call_service, start_executable
 
 SHM = '/dev/shm/'

@@ -1,10 +1,6 @@
 """The report's fingerprint against the present code: docs/results/ must have been made by the kernels,
 parameter defaults and budget of today's code (ehss_lab.fingerprint). When this fails, the message names
-what changed and the command that regenerates the report.
-
-One report is let stand without a fingerprint: the results.json of 2026-12-14 (the previous plant kernel,
-made before reports recorded fingerprints), byte for byte (LEGACY_RESULTS_SHA256), and only while the
-project README says that it is stale. The regenerated report records its fingerprint, and from then on
+what changed and the command that regenerates the report. A report without a fingerprint never stands;
 any change of a kernel version, a parameter default or the kernels' bits fails this test.
 """
 
@@ -12,55 +8,33 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import json
 
 from ehss_lab import fingerprint, reproduce, runtime
 
 RESULTS = runtime.repo_root() / 'docs' / 'results' / 'results.json'
-#: SHA-256 of the pre-fingerprint docs/results/results.json (2026-12-14 23:52 UTC, RK4 plant kernel); no
-#: other report without a fingerprint passes. Delete it with the commit of the regenerated report.
-LEGACY_RESULTS_SHA256 = 'fc69404f92db40ff3dd2fedbdadfe80e2ba9c0f114fa8443419626fab150208f'
-#: what the project README must say while that report stands
-LEGACY_NOTICE = ('the previous plant kernel: 3 RK4 sub-steps, no valve saturation or relief valves; '
-                 'not yet rerun')
 
 
-def staleness(raw: bytes, readme: str) -> str:
-    """Why the report ``raw`` (results.json bytes) may not stand beside the project README ``readme`` and
-    the present code ('' if it may)."""
-    data = json.loads(raw)
-    if data.get('fingerprint') is None and hashlib.sha256(raw).hexdigest() == LEGACY_RESULTS_SHA256:
-        if LEGACY_NOTICE in ' '.join(readme.split()):
-            return ''
-        return ('docs/results/ is the report of 2026-12-14 (previous plant kernel, no fingerprint): it may '
-                f'stand only while README.md says so ("{LEGACY_NOTICE}"); regenerate it with '
-                f'`{fingerprint.REGENERATE}`')
-    return fingerprint.stale_message(data.get('fingerprint'), fingerprint.fingerprint())
+def staleness(raw: bytes) -> str:
+    """Why the report ``raw`` (results.json bytes) may not stand beside the present code ('' if it may)."""
+    return fingerprint.stale_message(json.loads(raw).get('fingerprint'), fingerprint.fingerprint())
 
 
 def test_committed_report_was_made_by_the_present_code() -> None:
-    msg = staleness(RESULTS.read_bytes(), (runtime.repo_root() / 'README.md').read_text())
+    msg = staleness(RESULTS.read_bytes())
     assert not msg, msg
 
 
 def test_staleness_rules() -> None:
-    """Only that one legacy file, and only with the README's notice, stands without a fingerprint; a
-    report with the present fingerprint stands; one with another plant default fails, naming it."""
-    legacy = RESULTS.read_bytes()
-    notice = f'made on 2026-12-14 with {LEGACY_NOTICE}'
-    if hashlib.sha256(legacy).hexdigest() == LEGACY_RESULTS_SHA256:
-        assert staleness(legacy, notice) == ''
-        assert 'it may stand only while README.md says so' in staleness(legacy, 'no notice')
-        changed = json.loads(legacy)
-        changed['wall_s'] += 1.0
-        msg = staleness(json.dumps(changed).encode(), notice)
-        assert 'records no fingerprint' in msg and '`tools/ehss reproduce`' in msg, msg
+    """A report with the present fingerprint stands; one without a fingerprint fails, and so does one
+    with another plant default, naming it and the command that regenerates the report."""
     fp = fingerprint.fingerprint()
-    assert staleness(json.dumps({'fingerprint': fp}).encode(), '') == ''
+    assert staleness(json.dumps({'fingerprint': fp}).encode()) == ''
+    msg = staleness(json.dumps({'wall_s': 1.0}).encode())
+    assert 'records no fingerprint' in msg and '`tools/ehss reproduce`' in msg, msg
     old = copy.deepcopy(fp)
     old['params']['plant']['kl'] = fp['params']['plant']['kl'] * 2
-    msg = staleness(json.dumps({'fingerprint': old}).encode(), notice)
+    msg = staleness(json.dumps({'fingerprint': old}).encode())
     assert f"params.plant.kl: {old['params']['plant']['kl']!r} -> {fp['params']['plant']['kl']!r}" in msg, msg
 
 
