@@ -15,8 +15,9 @@ Configurations (``--configs``, default ``default,old,rt,composed``):
   tick over Fast DDS's default transports), the same-run
   baseline (``--baseline``) every other configuration is compared with, figure by figure: on-time
   fraction, late + missing, messages per tick, and per process CPU %, CPU us per tick and wake-ups per tick.
-- ``noprofile`` / ``fullrate`` / ``reliablesubs``: one lever at a time (the defaults without the Fast DDS
-  profile; with every topic every tick; with reliable subscriptions).
+- ``noprofile`` / ``fullrate`` / ``reliablesubs`` / ``besteffortsubs``: one lever at a time (the defaults
+  without the Fast DDS profile; with every topic every tick; with the recorder's subscriptions reliable
+  too; with the loop's readers -- plant and controller -- best effort, the default of 2026-12-23).
 - any ``NAME=FLAGS`` adds a configuration with those demo flags, e.g. ``split=--placement split``.
 
 Per run (from the demo's summary.json): on-time fraction, late, missing, ticks (on time + late + missing =
@@ -64,16 +65,21 @@ OLD_FLAGS = ['EHSS_FASTDDS_PROFILE=none', '--plant-param', 'joint_states_divider
              '--plant-param', 'qos_subscription_reliability:=reliable',
              '--controller-param', 'qos_subscription_reliability:=reliable',
              '--recorder-param', 'reliability:=match']
-#: the same as the defaults but with reliable subscriptions (plant, controller, recorder): one lever alone
+#: reliable subscriptions in plant, controller and recorder (the loop's are reliable by default: the
+#: defaults with the recorder's subscriptions reliable too)
 RELIABLE_SUBS = ['--plant-param', 'qos_subscription_reliability:=reliable',
                  '--controller-param', 'qos_subscription_reliability:=reliable',
                  '--recorder-param', 'reliability:=match']
+#: the loop's readers best effort (plant and controller; the default of 2026-12-23, issue 25)
+BEST_EFFORT_SUBS = ['--plant-param', 'qos_subscription_reliability:=best_effort',
+                    '--controller-param', 'qos_subscription_reliability:=best_effort']
 CONFIGS = {'default': [], 'rt': ['--rt'], 'composed': ['--composed'], 'none': ['--placement', 'none'],
            'old': OLD_FLAGS,
            # one lever at a time: the decimated topics without the profile, the profile at full rate,
            # reliable subscriptions
            'noprofile': ['EHSS_FASTDDS_PROFILE=none'],
            'reliablesubs': RELIABLE_SUBS,
+           'besteffortsubs': BEST_EFFORT_SUBS,
            'fullrate': ['--plant-param', 'joint_states_divider:=1',
                         '--controller-param', 'publish_divider:=1']}
 DEFAULT_CONFIGS = 'default,old,rt,composed'
@@ -395,7 +401,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f'comma-separated configurations (default {DEFAULT_CONFIGS}): default, old '
                          '(the loop '
                          'before issue 25: every topic every tick, no Fast DDS profile), rt, composed, none '
-                         '(the default without its CPU placement), noprofile, fullrate, or NAME=DEMO_FLAGS')
+                         '(the default without its CPU placement), noprofile, fullrate, reliablesubs, '
+                         'besteffortsubs, or NAME=DEMO_FLAGS')
     ap.add_argument('--baseline', default='old',
                     help='configuration the others are compared with, figure by figure (default old; '
                          'with --interleave it runs under the same load)')

@@ -12,14 +12,16 @@ the answers late or missing, at 16-256 0.04-0.2 ms and 0.1-0.3 % (interleaved ru
 "Writer history depth"). ``DEFAULT_DEPTH`` = 256 (0.26 s at
 1 kHz). ``QOS_SPECS`` are the start-up parameters the plant and controller nodes declare to set
 it, and ``qos_subscription_reliability``: the reliability of their own subscriptions to those topics
-(``lab_sub_qos_from``). Its default is best effort: a best-effort reader matches a reliable or a
-best-effort writer, and a reliable writer with no reliable reader sends no heartbeats, gets no
-acknowledgements and arms no per-reader timer (Fast DDS restarts a NACK-suppression timer on its event
-thread for every sample and every reliable remote reader: one wake-up per sample and reader, measured
-with gdb on the controller, docs/plant.md "Fewer wake-ups per tick"); over shared memory a sample is
-lost only when the reader's port queue overflows (the lab's Fast DDS profile holds 2048), which the
-recorder's step gaps and the plant's missing answers count. The writers stay reliable, so an external
-reliable subscriber (``ros2 topic echo``, a user's controller) still matches and is served reliably.
+(``lab_sub_qos_from``). Its default is reliable. Best effort was the default for a day (issue 25): a
+best-effort reader matches a reliable or a best-effort writer, and a reliable writer with no reliable
+reader sends no heartbeats, gets no acknowledgements and arms no per-reader timer (Fast DDS restarts a
+NACK-suppression timer on its event thread for every sample and every reliable remote reader: one
+wake-up per sample and reader, docs/plant.md "Fewer wake-ups per tick"), which saves 2-5 % of a core per
+process; but in the interleaved realtime bench on a quiet 2-vCPU VM (2026-12-24) the best-effort loop
+lost 16-54 answers per 20 s run against 7-14 with reliable readers (on time 99.20-99.58 % against
+99.60-99.88 %): a best-effort sample that does not get through is gone, a reliable one is sent again.
+The writers are reliable either way, so an external reliable subscriber (``ros2 topic echo``, a user's
+controller) matches and is served reliably.
 ``latched_qos`` is for state that a late joiner must still get (the nodes' ``ready`` reports): reliable,
 transient local, keep-last 1 per writer.
 """
@@ -35,10 +37,11 @@ RELIABILITIES = ('reliable', 'best_effort')
 QOS_SPECS: tuple[Spec, ...] = (
     Spec('qos_reliability', 'reliable', 'QoS reliability of the per-tick lab topics', choices=RELIABILITIES,
          read_only=True),
-    Spec('qos_subscription_reliability', 'best_effort', "QoS reliability of this node's subscription to the "
-         'per-tick lab topic it answers (best_effort: matches reliable and best-effort publishers and spares '
-         'them per-sample acknowledgements and timer wake-ups; a loss is counted: missing answers, lockstep '
-         'republish)', choices=RELIABILITIES, read_only=True),
+    Spec('qos_subscription_reliability', 'reliable', "QoS reliability of this node's subscription to the "
+         'per-tick lab topic it answers (reliable: a sample that does not arrive is sent again; best_effort '
+         'spares the publisher per-sample acknowledgements and timer wake-ups, but lost 2-5x more answers in '
+         'the realtime bench; a loss is counted: missing answers, lockstep republish)', choices=RELIABILITIES,
+         read_only=True),
     Spec('qos_depth', DEFAULT_DEPTH, 'QoS history depth of the per-tick lab topics (256 = 0.26 s at 1 kHz: '
          'a reliable writer keeps that many samples a subscriber has not acknowledged; deeper costs the '
          'realtime loop time on every send)', lo=1, hi=10000, read_only=True),

@@ -62,11 +62,15 @@ def check_target(target: str | None, value: float, rat: float) -> bool | None:
 def figure(name: str, value, unit: str, baseline_name: str, baseline, *, repeats: int,
            target: str | None = None, better: str = 'lower', samples: Sequence[float] | None = None,
            baseline_samples: Sequence[float] | None = None) -> dict:
-    """One figure row. With ``samples`` (and ``baseline_samples``) the value (baseline) is their median."""
+    """One figure row. With ``samples`` (and ``baseline_samples``) the value (baseline) is their median;
+    missing samples (None: a figure one configuration does not have, e.g. a process it does not run) are
+    left out, and no sample at all gives None."""
     if samples is not None:
-        value = median(samples)
+        samples = [s for s in samples if s is not None]
+        value = median(samples) if samples else None
     if baseline_samples is not None:
-        baseline = median(baseline_samples)
+        baseline_samples = [s for s in baseline_samples if s is not None]
+        baseline = median(baseline_samples) if baseline_samples else None
     rat = ratio(value, baseline)
     row = {'figure': name, 'value': value, 'unit': unit, 'baseline': baseline_name,
            'baseline_value': baseline, 'ratio': rat, 'target': target,

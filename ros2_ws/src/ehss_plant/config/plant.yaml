@@ -71,7 +71,7 @@
     rt_cpu: -1  # pin the process to this CPU (-1 = no pinning) (in [-1, 1023]; start-up only (read-only while running))
     max_catch_up: 100  # realtime: ticks run back-to-back after a stall before the grid is resynced (in [0, 100000])
     qos_reliability: 'reliable'  # QoS reliability of the per-tick lab topics (one of: reliable, best_effort; start-up only (read-only while running))
-    qos_subscription_reliability: 'best_effort'  # QoS reliability of this node's subscription to the per-tick lab topic it answers (best_effort: matches reliable and best-effort publishers and spares them per-sample acknowledgements and timer wake-ups; a loss is counted: missing answers, lockstep republish) (one of: reliable, best_effort; start-up only (read-only while running))
+    qos_subscription_reliability: 'reliable'  # QoS reliability of this node's subscription to the per-tick lab topic it answers (reliable: a sample that does not arrive is sent again; best_effort spares the publisher per-sample acknowledgements and timer wake-ups, but lost 2-5x more answers in the realtime bench; a loss is counted: missing answers, lockstep republish) (one of: reliable, best_effort; start-up only (read-only while running))
     qos_depth: 256  # QoS history depth of the per-tick lab topics (256 = 0.26 s at 1 kHz: a reliable writer keeps that many samples a subscriber has not acknowledged; deeper costs the realtime loop time on every send) (in [1, 10000]; start-up only (read-only while running))
     stats_warmup: 0.0  # realtime: leave the first seconds of the loop out of the period-error percentiles (overruns are still counted) [s] (in [0, 3600])
     summary_path: ''  # write the shutdown summary as JSON to this file (empty = do not)
