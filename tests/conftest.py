@@ -7,7 +7,9 @@
 - `ros_context` fixture: a fresh rclpy Context and SingleThreadedExecutor per test, torn down cleanly.
 - No process outlives its test module: after each module, a process that still carries this run's
   ``EHSS_TEST_TMP`` in its environment (a node or tool the module started) is killed and the module
-  errors (an orphaned replay node once kept publishing into the later tests' domain).
+  errors (an orphaned replay node once kept publishing into the later tests' domain); then, and at the
+  start of the run, the Fast DDS shared-memory files no process uses any more (SIGKILLed nodes') are
+  removed, at moments when this run has no participant alive (``ehss_common.dds_shm``).
 - SIGINT is handled even when the suite was started as a script's background job (which starts with
   SIGINT ignored, and every child would inherit that): the tests send SIGINT to the tools they start,
   as a terminal's Ctrl-C does.
@@ -35,6 +37,8 @@ def pytest_configure(config: pytest.Config) -> None:
     global _domain
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    from ehss_common.dds_shm import remove_unused
+    remove_unused()   # what earlier runs' SIGKILLed nodes left (no participant of this run exists yet)
     runtime.apply_containment()
     # a test run always takes its own id (an id exported in the shell is someone's rig, not ours)
     _domain = runtime.use_run_domain(honour_explicit=False)
@@ -113,7 +117,9 @@ def _own_multiprocessing_helper(pid: int, cmd: str) -> bool:
 
 @pytest.fixture(scope='module', autouse=True)
 def no_process_outlives_its_module(request):
-    """After the module (its own fixtures already torn down): nothing it started may still run."""
+    """After the module (its own fixtures already torn down): nothing it started may still run; then the
+    Fast DDS shared-memory files its SIGKILLed nodes left are removed (``ehss_common.dds_shm``: a later
+    participant that reopens one can crash in Fast DDS), while none of this run's nodes is starting."""
     yield
     deadline = time.monotonic() + 10.0   # a process told to stop may take a moment
     left = _processes_of_this_run()
@@ -121,6 +127,8 @@ def no_process_outlives_its_module(request):
         time.sleep(0.2)
         left = _processes_of_this_run()
     if not left:
+        from ehss_common.dds_shm import remove_unused
+        remove_unused()
         return
     for pid in left:
         try:

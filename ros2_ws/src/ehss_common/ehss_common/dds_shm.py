@@ -8,12 +8,23 @@ such a port segment can crash inside Fast DDS while it checks the segment (a seg
 ``SharedMemGlobal::open_port_internal``, eProsima/Fast-DDS issue #6501; seen here once as a node that
 died with SIGSEGV before its first line of output).
 
-A file is *unused* when no process has it open or mapped (``/proc/<pid>/fd`` and ``/proc/<pid>/maps``):
+A segment is *unused* when no process has it or one of its lock files open or mapped (``/proc/<pid>/fd``
+and ``/proc/<pid>/maps``); a segment and its lock files are removed together or not at all (Fast DDS
+tells a dead port from a live one by its lock file: a port segment still mapped by a live writer but
+without its lock file would be reopened as live, and the next node on that port never hears from it):
 a process creating a segment holds its descriptor from the moment the file exists until it is
 mapped, and keeps the mapping (and the lock file's descriptor) while it uses it, so removing unused
 files cannot take anything from a live participant. Only files of this user are touched. Named
 semaphores (``sem.fastdds_*``) are left alone: Fast DDS holds them only while it opens a port, so
 "not open now" does not mean "not about to be locked".
+
+Call it only when no participant that talked to the dead ones is alive: the test suite does, at its
+start and at the end of every module (tests/conftest.py, once the module's processes are gone). Removing
+a dead node's files while a participant that knew it lives on was seen to cut that participant off from
+the node started next in its place (tests/test_dds_shm.py reproduced it: the new plant's services never
+answered; without the clean-up they did), for a reason inside Fast DDS not pinned down here; a first
+version that cleaned at every node's start failed a CI run that way. So the lab's tools and nodes do not
+call it.
 """
 
 from __future__ import annotations
@@ -73,16 +84,19 @@ def unused_files(shm_dir: Path = SHM_DIR) -> tuple[list[Path], int]:
         return [], 0
     used = _in_use(shm_dir)
     uid = os.getuid()
-    out = []
+    groups: dict[str, list[Path]] = {}   # a segment and its lock files go together
     for n in names:
-        p = shm_dir / n
+        m = NAME.match(n)
+        groups.setdefault(m.group(1) + m.group(2), []).append(shm_dir / n)
+    out = []
+    for files in groups.values():
         try:
-            if p.stat().st_uid != uid:
+            if any(p.stat().st_uid != uid for p in files):
                 continue
         except OSError:
             continue
-        if str(p) not in used:
-            out.append(p)
+        if not any(str(p) in used for p in files):
+            out.extend(files)
     return out, len(names)
 
 

@@ -184,16 +184,11 @@ def _rcl_reason(msg: str) -> str:
 
 
 def _init(name: str, argv: list[str], own_signals: bool = False) -> str:
-    """rclpy.init; returns a reason when the command line (e.g. a params file) is refused. Fast DDS
-    shared-memory files that no process uses any more (a SIGKILLed participant's) are removed first: a
-    participant that reopens one can crash in Fast DDS (``ehss_common.dds_shm``)."""
+    """rclpy.init; returns a reason when the command line (e.g. a params file) is refused."""
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.signals import SignalHandlerOptions
 
-    from ehss_common.dds_shm import remove_unused
-
-    remove_unused()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if own_signals else None)
     except RCLError as exc:

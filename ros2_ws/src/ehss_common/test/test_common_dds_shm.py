@@ -1,6 +1,7 @@
 """``ehss_common.dds_shm``: Fast DDS shared-memory files no process uses are removed, files that a live
-process has open or mapped are kept (real child processes hold them; a directory of the test's own
-stands in for /dev/shm)."""
+process has open or mapped are kept, each with the rest of its segment's files (a port segment is never
+left without its lock file); real child processes hold them, a directory of the test's own stands in
+for /dev/shm."""
 from __future__ import annotations
 
 import os
@@ -26,8 +27,8 @@ def _holder(code: str) -> subprocess.Popen:
 def test_unused_files_go_files_in_use_stay(tmp_path: Path) -> None:
     for n in NAMES + OTHER:
         (tmp_path / n).write_bytes(b'\0' * 4096)
-    held = tmp_path / 'fastdds_0123456789abcdef_el'       # open (a held lock file)
-    mapped = tmp_path / 'fastdds_0123456789abcdef'        # mapped, its descriptor closed (a segment in use)
+    held = tmp_path / 'fastdds_0123456789abcdef_el'       # open (a held lock file): its segment stays too
+    mapped = tmp_path / 'fastdds_port7411'                # mapped, its descriptor closed: its lock file stays
     child = _holder(f'''
         import mmap, os
         fd = os.open({str(held)!r}, os.O_RDONLY)
@@ -35,20 +36,21 @@ def test_unused_files_go_files_in_use_stay(tmp_path: Path) -> None:
         m = mmap.mmap(m_fd, 4096)
         os.close(m_fd)
     ''')
+    kept = {held.name, 'fastdds_0123456789abcdef', mapped.name, 'fastdds_port7411_el'}
     try:
         assert child.stdout.readline().strip() == 'ready'
         unused, scanned = dds_shm.unused_files(tmp_path)
         assert scanned == len(NAMES)
-        assert sorted(p.name for p in unused) == sorted(set(NAMES) - {held.name, mapped.name})
+        assert sorted(p.name for p in unused) == sorted(set(NAMES) - kept)
         cleaned = dds_shm.remove_unused(tmp_path)
-        assert (cleaned.files, cleaned.bytes, cleaned.scanned) == (len(NAMES) - 2, 4096 * (len(NAMES) - 2),
-                                                                   len(NAMES))
-        assert sorted(os.listdir(tmp_path)) == sorted(OTHER + [held.name, mapped.name])
+        n = len(NAMES) - len(kept)
+        assert (cleaned.files, cleaned.bytes, cleaned.scanned) == (n, 4096 * n, len(NAMES))
+        assert sorted(os.listdir(tmp_path)) == sorted(OTHER + list(kept))
     finally:
         child.stdin.close()
         child.wait(10)
-    # the holder has gone: what it held is unused now
-    assert dds_shm.remove_unused(tmp_path).files == 2
+    # the holder has gone: what it held is unused now, each segment with its lock file
+    assert dds_shm.remove_unused(tmp_path).files == len(kept)
     assert sorted(os.listdir(tmp_path)) == sorted(OTHER)
 
 

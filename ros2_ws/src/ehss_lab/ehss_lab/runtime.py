@@ -234,8 +234,6 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
 
     A parent run's reservation is reused; else, with ``honour_explicit``, an id the user exported (not the
     env script's default); else a fresh id is reserved (keep the returned lease alive while the run lasts).
-    A fresh reservation also removes the Fast DDS shared-memory files that no process uses
-    (``ehss_common.dds_shm``).
     Raises ValueError for an explicit id that is not valid, RuntimeError when no id is free."""
     env = os.environ if env is None else env
     cur = env.get('ROS_DOMAIN_ID', '').strip()
@@ -245,8 +243,6 @@ def use_run_domain(env: MutableMapping[str, str] | None = None, *, honour_explic
         return DomainChoice(parse_domain_id(cur), 'explicit')
     lease = reserve_domain(lock_dir=lock_dir)
     env['ROS_DOMAIN_ID'] = env[LEASE_VAR] = str(lease.domain_id)
-    from ehss_common.dds_shm import remove_unused
-    remove_unused()   # what SIGKILLed participants left in /dev/shm
     return DomainChoice(lease.domain_id, 'reserved', lease)
 
 
