@@ -21,8 +21,9 @@ semaphores (``sem.fastdds_*``) are left alone: Fast DDS holds them only while it
 Call it only when no participant that talked to the dead ones is alive: the test suite does, at its
 start and at the end of every module (tests/conftest.py, once the module's processes are gone). Removing
 a dead node's files while a participant that knew it lives on was seen to cut that participant off from
-the node started next in its place (tests/test_dds_shm.py reproduced it: the new plant's services never
-answered; without the clean-up they did), for a reason inside Fast DDS not pinned down here; a first
+the node started next in its place (seen while writing tests/test_dds_shm.py: with the test's own
+participant alive through the clean-up, the new plant's services never answered; without the clean-up
+they did), for a reason inside Fast DDS not pinned down here; a first
 version that cleaned at every node's start failed a CI run that way. So the lab's tools and nodes do not
 call it.
 """
