@@ -28,6 +28,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from ehss_common.dds_shm import remove_unused  # noqa: E402
 from ehss_lab import runtime  # noqa: E402
 
 _domain: runtime.DomainChoice | None = None  # holds the lease for the session
@@ -37,7 +38,6 @@ def pytest_configure(config: pytest.Config) -> None:
     global _domain
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    from ehss_common.dds_shm import remove_unused
     remove_unused()   # what earlier runs' SIGKILLed nodes left (no participant of this run exists yet)
     runtime.apply_containment()
     # a test run always takes its own id (an id exported in the shell is someone's rig, not ours)
@@ -127,7 +127,6 @@ def no_process_outlives_its_module(request):
         time.sleep(0.2)
         left = _processes_of_this_run()
     if not left:
-        from ehss_common.dds_shm import remove_unused
         remove_unused()
         return
     for pid in left:

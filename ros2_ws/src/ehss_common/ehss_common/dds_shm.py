@@ -78,17 +78,16 @@ def _in_use(shm_dir: Path, proc: Path = Path('/proc')) -> set[str]:
 def unused_files(shm_dir: Path = SHM_DIR) -> tuple[list[Path], int]:
     """(this user's Fast DDS files in ``shm_dir`` that no process has open or mapped, number scanned)."""
     try:
-        names = [n for n in os.listdir(shm_dir) if NAME.match(n)]
+        matches = [m for m in map(NAME.match, os.listdir(shm_dir)) if m]
     except OSError:
         return [], 0
-    if not names:
+    if not matches:
         return [], 0
+    groups: dict[str, list[Path]] = {}   # a segment and its lock files go together
+    for m in matches:
+        groups.setdefault(m.group(1) + m.group(2), []).append(shm_dir / m.string)
     used = _in_use(shm_dir)
     uid = os.getuid()
-    groups: dict[str, list[Path]] = {}   # a segment and its lock files go together
-    for n in names:
-        m = NAME.match(n)
-        groups.setdefault(m.group(1) + m.group(2), []).append(shm_dir / n)
     out = []
     for files in groups.values():
         try:
@@ -98,7 +97,7 @@ def unused_files(shm_dir: Path = SHM_DIR) -> tuple[list[Path], int]:
             continue
         if not any(str(p) in used for p in files):
             out.extend(files)
-    return out, len(names)
+    return out, len(matches)
 
 
 def remove_unused(shm_dir: Path = SHM_DIR) -> Cleaned:
