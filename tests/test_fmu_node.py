@@ -178,8 +178,14 @@ def test_failing_dostep_is_counted_and_reported(ros_context, fmus):
     assert rig.outputs[-1].failed_steps == 1
     st = {x.step: x for x in rig.states}
     assert st[n].current == 0.0                # the valve input is held at 0 A
-    assert spin_until(executor, lambda: any(d.level == DiagnosticStatus.ERROR and 'doStep failed' in d.message
-                                            for d in rig.diags), 5.0)
+    # /diagnostics comes from the plant's loop: keep it running (paused at max_steps) until the ERROR arrives
+    # (the 50 steps after the failure can take less than one diagnostics period)
+    t_end = time.monotonic() + 5.0
+
+    def reported() -> bool:
+        return any(d.level == DiagnosticStatus.ERROR and 'doStep failed' in d.message for d in rig.diags)
+    rig.plant.spin_lockstep_in(executor, context, should_stop=lambda: reported() or time.monotonic() > t_end)
+    assert reported()
     summary = rig.plant.summary()
     assert summary['fmu_failed_steps'] == 1 and 'discard' in summary['fmu_failure']
 
