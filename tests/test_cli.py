@@ -77,6 +77,39 @@ def test_test_subcommand_passes_pytest_options_through() -> None:
                    f'{target}::test_figure_row_from_samples_and_the_table'], out.stdout
 
 
+def test_the_whole_suite_runs_as_two_streams_and_a_package_failure_fails_it(tmp_path: Path) -> None:
+    """With no selection, `tools/ehss test` runs tests/ and the package tests side by side (two real
+    pytest processes, here over a small tree of one passing integration test and one failing package
+    test); the package tests' failure is printed and fails the run; a selection runs one pytest."""
+    from ehss_cli import test as cli_test
+
+    assert cli_test.side_by_side([]) and cli_test.side_by_side(['-x', '--durations=20', '-q'])
+    assert not cli_test.side_by_side(['-k', 'x']) and not cli_test.side_by_side(['tests/test_cli.py'])
+    assert not cli_test.side_by_side(['--lf']) and not cli_test.side_by_side(['-m=ros'])
+    assert cli_test.PACKAGES and all(p.startswith('ros2_ws/src/') for p in cli_test.PACKAGES)
+    (tmp_path / 'tests').mkdir()
+    (tmp_path / 'tests' / 'test_a.py').write_text('def test_ok():\n    assert 1 + 1 == 2\n')
+    (tmp_path / 'pkg' / 'test').mkdir(parents=True)
+    (tmp_path / 'pkg' / 'test' / 'test_b.py').write_text(
+        'def test_fails():\n    assert [1, 2] == [1, 3], "the package test failed"\n')
+    code = (f'import sys; sys.path.insert(0, {str(ROOT / "tools")!r}); from pathlib import Path\n'
+            'from ehss_cli import test as t\n'
+            f't.ROOT = Path({str(tmp_path)!r}); t.PACKAGES = ["pkg/test"]\n'
+            f't.PACKAGE_LOG = t.ROOT / "log" / "package-tests.log"\n'
+            'sys.exit(t.run(type("A", (), {"pytest_args": sys.argv[1:]})()))\n')
+    out = subprocess.run([sys.executable, '-c', code, '-q', '-p', 'no:cacheprovider'], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert '1 passed' in out.stdout and 'the package test failed' in out.stdout, out.stdout
+    assert 'package tests exit 1' in out.stderr, out.stderr
+    assert (tmp_path / 'log' / 'package-tests.log').read_text().count('test_fails') >= 1
+    # only the passing side: exit 0
+    (tmp_path / 'pkg' / 'test' / 'test_b.py').write_text('def test_fine():\n    pass\n')
+    out = subprocess.run([sys.executable, '-c', code, '-q', '-p', 'no:cacheprovider'], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.count('1 passed') == 2, out.stdout + out.stderr
+
+
 def test_bench_extras_are_checked_against_their_pins(tmp_path: Path) -> None:
     import numpy
 
@@ -91,3 +124,13 @@ def test_bench_extras_are_checked_against_their_pins(tmp_path: Path) -> None:
     runtime_lock = (ROOT / 'requirements.lock').read_text().lower()
     assert not [p for p in pins if f'\n{p.lower()}==' in runtime_lock]
     assert scripts.ensure_extras('bench', 'plant') == 0  # a benchmark without extras needs nothing
+
+
+def test_plot_writes_bag_paths_relative_to_its_folder_when_inside(tmp_path: Path) -> None:
+    """fig_*.json of a results folder name their bags relative to it (the folder moves with its bags);
+    a bag elsewhere keeps the path it was given."""
+    from ehss_cli import plot
+
+    (tmp_path / 'res' / 'bags' / 'a').mkdir(parents=True)
+    assert plot._beside(tmp_path / 'res' / 'bags' / 'a', tmp_path / 'res') == 'bags/a'
+    assert plot._beside(tmp_path / 'other', tmp_path / 'res') == str(tmp_path / 'other')

@@ -1,5 +1,5 @@
 """`tools/ehss reproduce` (its CLI, `tools/ehss_cli/main.py reproduce`) as processes, on the smoke budget
-(``--quick --duration 1``): an uninterrupted run, a run SIGKILLed midway through its ABC runs (three runs
+(``--quick --duration 0.5``): an uninterrupted run, a run SIGKILLed midway through its ABC runs (three runs
 finished, the next one some phases into its journal) and resumed with ``--resume``, a run interrupted
 (Ctrl-C: SIGINT, so its plant and controller nodes are stopped) during its HIL episodes and resumed, and a
 run spread over a real Dask cluster (a scheduler and two workers as processes on 127.0.0.1) give the same
@@ -7,8 +7,8 @@ results.json bit for bit (all but the volatile keys: date, wall times, machine, 
 computes none of the episodes scored before the kill; the report's derived numbers recompute from
 results.json (``--check``); the progress line is printed; the figures have their transient columns.
 
-The Dask run and its reference skip the HIL stage (``--skip-hil``: the HIL episodes share one rig and
-never go to Dask).
+The Dask run, the SIGKILLed run and their reference skip the HIL stage (``--skip-hil``: the HIL episodes
+share one rig and never go to Dask; stopping and resuming the HIL stage is the interrupted run's test).
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ from daskutil import Cluster
 from ehss_lab import reproduce
 from rosutil import ROOT, ManagedProcess, ros_env
 
-#: the smoke budget (reproduce.QUICK: 2 seeds x 2 phi rules + 7 tunes of colony 10, 2-3 cycles) with 1 s
+#: the smoke budget (reproduce.QUICK: 2 seeds x 2 phi rules + 7 tunes of colony 10, 2-3 cycles) with 0.5 s
 #: episodes instead of 4 s (the 4 x 24 HIL episodes of this module then fit the 5-min test timeout on a
 #: loaded 2-vCPU VM)
-BUDGET = ['--quick', '--duration', '1']
+BUDGET = ['--quick', '--duration', '0.5']
 ABC_RUNS = 2 * 2 + 3 + 4
 CLI = ROOT / 'tools' / 'ehss_cli' / 'main.py'
 
@@ -114,9 +114,10 @@ def test_uninterrupted_run_is_complete_and_recomputable(uninterrupted: Path) -> 
 
 
 @pytest.mark.timeout(600)  # three pipeline runs: killed, resumed, resumed again
-def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path) -> None:
+def test_killed_midway_then_resumed_gives_the_same_numbers(model_only: Path, tmp_path: Path) -> None:
     out = tmp_path / 'killed'
-    proc = ManagedProcess(_argv(out), ros_env({'PYTHONUNBUFFERED': '1'}), tmp_path / 'killed.log', 900)
+    proc = ManagedProcess(_argv(out, '--skip-hil'), ros_env({'PYTHONUNBUFFERED': '1'}),
+                          tmp_path / 'killed.log', 900)
     try:
         end = time.monotonic() + 600
         # midway through the ABC runs: 3 runs finished and the next one 2 phases or more into its journal
@@ -130,18 +131,18 @@ def test_killed_midway_then_resumed_gives_the_same_numbers(uninterrupted: Path, 
     done = len(_stored(out, 'table2')) + len(_stored(out, 'tune'))
     journalled = _journalled(out)
     assert 3 <= done < ABC_RUNS and journalled >= 10 and not (out / 'results.json').exists()
-    log = _reproduce(out, '--resume')
+    log = _reproduce(out, '--skip-hil', '--resume')
     data = json.loads((out / 'results.json').read_text())
-    assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 48 - done
+    assert data['run']['resumed_runs'] == done and data['run']['computed_runs'] == ABC_RUNS + 24 - done
     # the run in progress went on from its journal: none of its scored episodes was computed again
     assert data['run']['replayed_episodes'] == journalled, (data['run'], journalled)
     assert f'({done} resumed)' in log and f'{journalled} episodes replayed from journals' in log
     assert not list((out / 'runs').glob('*/*.journal'))  # every journal became a result
-    assert _numbers(out) == _numbers(uninterrupted)
+    assert _numbers(out) == _numbers(model_only)
     # a second --resume computes nothing and still gives the same numbers
-    _reproduce(out, '--resume')
+    _reproduce(out, '--skip-hil', '--resume')
     again = json.loads((out / 'results.json').read_text())
-    assert again['run']['computed_runs'] == 0 and _numbers(out) == _numbers(uninterrupted)
+    assert again['run']['computed_runs'] == 0 and _numbers(out) == _numbers(model_only)
 
 
 def test_interrupted_during_hil_then_resumed_gives_the_same_numbers(uninterrupted: Path, tmp_path: Path
@@ -158,8 +159,8 @@ def test_interrupted_during_hil_then_resumed_gives_the_same_numbers(uninterrupte
         proc.stop()
     hil = len(_stored(out, 'hil'))
     assert 5 <= hil < 24 and not (out / 'results.json').exists(), proc.tail()
-    assert f'continue with `tools/ehss reproduce --quick --duration 1 --out {out} --resume`' in proc.tail(), \
-        proc.tail()
+    resume = f'continue with `tools/ehss reproduce --quick --duration 0.5 --out {out} --resume`'
+    assert resume in proc.tail(), proc.tail()
     log = _reproduce(out, '--resume')
     data = json.loads((out / 'results.json').read_text())
     assert data['run']['resumed_runs'] == ABC_RUNS + 24 + hil, log

@@ -31,6 +31,14 @@ say() { printf '[setup] %s\n' "$*" >&2; }
 fail() { printf '[setup] FAILED in step "%s": %s\n' "$step_name" "$*" >&2; exit 1; }
 trap 'rc=$?; [ $rc -ne 0 ] && printf "[setup] FAILED in step \"%s\" (exit %s); see the output above\n" "$step_name" "$rc" >&2' EXIT
 
+# one set-up at a time: tools/ehss commands started together on a fresh clone wait for the first one's
+# set-up instead of installing and building over each other (the lock ends with this script)
+step_name="wait for another set-up"
+if command -v flock >/dev/null; then
+  exec 9>"$ROOT/.setup.lock"
+  flock 9
+fi
+
 hash_of() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
 stamp_ok() { [ $FORCE -eq 0 ] && [ -f "$VENV/.stamp-$1" ] && [ "$(cat "$VENV/.stamp-$1")" = "$2" ]; }
 stamp_set() { echo "$2" > "$VENV/.stamp-$1"; }

@@ -200,8 +200,18 @@ def make_report(bags: list[Path], labels: list[str], output: Path | None, title:
         return None if isinstance(v, float) and not math.isfinite(v) else v
 
     png.with_suffix('.json').write_text(json.dumps(
-        [{**r, 'score': {k: clean(v) for k, v in r['score'].items()}} for r in rows], indent=1) + '\n')
+        [{**r, 'bag': _beside(Path(r['bag']), png.parent),
+          'score': {k: clean(v) for k, v in r['score'].items()}} for r in rows], indent=1) + '\n')
     return png, rows
+
+
+def _beside(bag: Path, folder: Path) -> str:
+    """``bag`` relative to ``folder`` when it lies inside it (a results folder moves or is cloned
+    elsewhere with its bags), else as given."""
+    try:
+        return str(bag.resolve().relative_to(folder.resolve()))
+    except ValueError:
+        return str(bag)
 
 
 def run(args: argparse.Namespace) -> int:

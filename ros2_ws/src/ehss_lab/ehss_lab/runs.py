@@ -396,14 +396,10 @@ class DaskRuns:
     """Whole runs as tasks on a Dask cluster given by address (``tcp://HOST:PORT``)."""
 
     def __init__(self, address: str, *, connect_timeout: float = 20.0) -> None:
-        from distributed import Client
-
+        from ehss_tuner.dask_pool import connect
         from ehss_tuner.episodes import EpisodeError
 
-        try:
-            self.client = Client(address, timeout=connect_timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise EpisodeError(f'cannot reach the Dask scheduler at {address}: {exc}') from exc
+        self.client = connect(address, connect_timeout)
         try:
             self.client.wait_for_workers(1, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:

@@ -26,7 +26,31 @@ import numpy as np
 
 from .episodes import Cancelled, EpisodeError, ModelJob, merge, score_chunk_single_thread, split_rows
 
-__all__ = ['DaskPool']
+__all__ = ['DaskPool', 'connect']
+
+
+def connect(address: str, timeout: float):
+    """A ``distributed.Client`` of the scheduler at ``address`` (``tcp://HOST:PORT``), waiting at most
+    ``timeout`` [s]. EpisodeError with the reason when it cannot be reached; a port where nothing listens
+    is told at once (Dask itself retries a refused connection until the timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    from distributed import Client
+    try:
+        url = urlsplit(address)
+        host, port = url.hostname, url.port
+    except ValueError as exc:
+        raise EpisodeError(f'cannot reach the Dask scheduler at {address}: {exc}') from exc
+    if url.scheme == 'tcp' and host and port:
+        try:
+            socket.create_connection((host, port), timeout=timeout).close()
+        except OSError as exc:
+            raise EpisodeError(f'cannot reach the Dask scheduler at {address}: {exc}') from exc
+    try:
+        return Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise EpisodeError(f'cannot reach the Dask scheduler at {address}: {exc}') from exc
 
 
 class DaskPool:
@@ -35,7 +59,6 @@ class DaskPool:
     def __init__(self, dask, job: ModelJob, *, cancel: Callable[[], bool] | None = None,
                  log: Callable[[str], None] | None = None, connect_timeout: float = 10.0,
                  no_worker_timeout: float = 30.0, poll: float = 0.2) -> None:
-        from distributed import Client
         self.cancel = cancel or (lambda: False)
         self.log = log or (lambda text: None)
         self.no_worker_timeout = float(no_worker_timeout)
@@ -46,10 +69,7 @@ class DaskPool:
         self.local_chunks = 0           # chunks scored in-process because no worker was left
         self._own = isinstance(dask, str)
         if self._own:
-            try:
-                self.client = Client(dask, timeout=connect_timeout, set_as_default=False)
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise EpisodeError(f'cannot reach the Dask scheduler at {dask}: {exc}') from exc
+            self.client = connect(dask, connect_timeout)
         else:
             self.client = dask
         self.address = self.client.scheduler.address
