@@ -386,22 +386,20 @@ def _check(sig: str, rc: int, out: str, tree, gone: float, survivors, clean_rc: 
 
 
 def _each_signal(case, tmp_path: Path, signals=STOP_SIGNALS) -> None:
-    """``case(sig, folder, env)`` for every stop signal, side by side (one thread each: the runs wait on
-    their processes far more than they compute), each with ``env`` on a ROS domain of its own (reserved
-    for the case, ``ehss_lab.runtime.reserve_domain``), so that the runs never meet; fails naming every
-    signal whose case failed, with its message."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    def one(sig: str) -> str:
+    """``case(sig, folder, env)`` for every stop signal, one after another, each with ``env`` on a ROS
+    domain of its own (reserved for the case, ``ehss_lab.runtime.reserve_domain``), so that the runs never
+    meet; fails naming every signal whose case failed, with its message. (The cases once ran side by side,
+    one thread each: ~20 Fast DDS participants starting at once on the host, and discovery then missed an
+    endpoint for a minute in 2 of 2 fresh-clone runs, in this module and in later ones; one after another
+    they did not.)"""
+    failed = []
+    for sig in signals:
         try:
             with runtime.reserve_domain() as lease:
                 dom = str(lease.domain_id)
                 case(sig, tmp_path / sig, {**os.environ, 'ROS_DOMAIN_ID': dom, runtime.LEASE_VAR: dom})
         except Exception as exc:  # noqa: BLE001 - reported below, per signal
-            return f'{sig}: {type(exc).__name__}: {exc}'
-        return ''
-    with ThreadPoolExecutor(len(signals)) as pool:
-        failed = [f for f in pool.map(one, signals) if f]
+            failed.append(f'{sig}: {type(exc).__name__}: {exc}')
     assert not failed, '\n\n'.join(failed)
 
 
@@ -416,7 +414,7 @@ DEMO_VARIANTS = {'demo': [], 'demo --composed': ['--composed'], 'demo --live': [
 @pytest.mark.ros
 @pytest.mark.parametrize('variant', sorted(DEMO_VARIANTS))
 def test_demo_children_end_with_it_and_the_bag_is_finished(variant, tmp_path: Path) -> None:
-    """Every stop signal, one demo each, side by side."""
+    """Every stop signal, one demo each."""
     _each_signal(lambda sig, folder, env: _demo_stop(variant, sig, folder, env), tmp_path)
 
 
@@ -445,7 +443,7 @@ def _demo_stop(variant: str, sig: str, tmp_path: Path, env: dict) -> None:
 
 @pytest.mark.ros
 def test_live_bridge_ends_with_it_and_frees_its_ports(tmp_path: Path) -> None:
-    """Every stop signal, one `live` each, side by side."""
+    """Every stop signal, one `live` each."""
     _each_signal(_live_stop, tmp_path)
 
 
@@ -481,7 +479,7 @@ def lab_bag(tmp_path_factory) -> Path:
 
 @pytest.mark.ros
 def test_replay_loop_ends_with_it(lab_bag: Path, tmp_path: Path) -> None:
-    """Every stop signal, one `replay --loop` each, side by side."""
+    """Every stop signal, one `replay --loop` each."""
     def case(sig: str, folder: Path, env: dict) -> None:
         rc, out, tree, gone, survivors = _stop_run(
             ['replay', str(lab_bag), '--loop'], sig, folder / 'cli.log',
@@ -492,7 +490,7 @@ def test_replay_loop_ends_with_it(lab_bag: Path, tmp_path: Path) -> None:
 
 @pytest.mark.ros
 def test_record_ends_with_it_and_finishes_its_bag(lab_bag: Path, tmp_path: Path) -> None:
-    """Every stop signal, one `record` (and the replay it records) each, side by side."""
+    """Every stop signal, one `record` (and the replay it records) each."""
     def case(sig: str, folder: Path, env: dict) -> None:
         source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
                                                             'loop:=true'], env=_domain(env), lifetime=300)
@@ -514,7 +512,7 @@ def test_record_ends_with_it_and_finishes_its_bag(lab_bag: Path, tmp_path: Path)
 
 @pytest.mark.ros
 def test_tune_over_hil_rigs_and_tuner_end_with_it(tmp_path: Path) -> None:
-    """Every stop signal, one HIL tune each, side by side."""
+    """Every stop signal, one HIL tune each."""
     def case(sig: str, folder: Path, env: dict) -> None:
         rc, out, tree, gone, survivors = _stop_run(
             ['tune', '--ros', '--evaluator', 'hil', '--rigs', '1', '--namespace', '/pctune', '--colony', '4',
@@ -529,7 +527,7 @@ def test_tune_over_hil_rigs_and_tuner_end_with_it(tmp_path: Path) -> None:
 
 @pytest.mark.ros
 def test_tune_process_pool_workers_end_with_it(tmp_path: Path) -> None:
-    """Every stop signal, one process-pool tune each, side by side."""
+    """Every stop signal, one process-pool tune each."""
     def case(sig: str, folder: Path, env: dict) -> None:
         rc, out, tree, gone, survivors = _stop_run(
             ['tune', '--parallel', 'processes', '--colony', '8', '--cycles', '10000', '--duration', '2',
@@ -553,7 +551,7 @@ NODES_READY = {   # node -> (package, executable, extra arguments, what it says 
 def test_every_node_takes_sighup_and_sigterm_as_a_clean_stop(node, lab_bag, tmp_path: Path) -> None:
     """A closed terminal (SIGHUP) or a supervisor (SIGTERM) stops a node cleanly: exit 0, its summary, and
     the recorder's bag finished (it once died on SIGHUP with "File end magic is invalid"). The two
-    signals side by side, each node on a domain of its own."""
+    signals one after another, each node on a domain of its own."""
     _each_signal(lambda sig, folder, env: _node_stop(node, sig, folder, _domain(env), lab_bag), tmp_path,
                  signals=['SIGHUP', 'SIGTERM'])
 

@@ -178,11 +178,16 @@ def test_controller_holds_on_non_finite_measurements(ros_context) -> None:
         cmds: dict[int, float] = {}
         est: dict[int, list] = {}
         pub = node.create_publisher(PlantState, 'plant_state', QoSProfile(depth=10))
-        node.create_subscription(ValveCommand, 'valve_command', lambda m: cmds.__setitem__(m.step, m.current),
-                                 QoSProfile(depth=100))
-        node.create_subscription(ControllerState, 'controller_state',
-                                 lambda m: est.__setitem__(m.step, list(m.estimates)), QoSProfile(depth=100))
+        sub_cmd = node.create_subscription(ValveCommand, 'valve_command',
+                                           lambda m: cmds.__setitem__(m.step, m.current),
+                                           QoSProfile(depth=100))
+        sub_est = node.create_subscription(ControllerState, 'controller_state',
+                                           lambda m: est.__setitem__(m.step, list(m.estimates)),
+                                           QoSProfile(depth=100))
+        # all three matched before the first state (a controller_state sent before its reader matched is
+        # gone: seen once for step 0 on a fresh clone)
         assert wait_for_match(executor, pub, 30)
+        assert wait_for_match(executor, sub_cmd, 30) and wait_for_match(executor, sub_est, 30)
         bad = {3: dict(position=math.nan), 4: dict(velocity=math.inf), 5: dict(position=1e300),
                6: dict(load_pressure=-math.inf), 7: dict(position=1e200, velocity=-1e200)}
         for k in range(12):
