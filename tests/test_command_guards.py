@@ -210,17 +210,15 @@ def test_two_plants_and_two_command_publishers_in_one_namespace_are_reported(ros
     each plant logs an error naming the other publisher of plant_state and joint_states and reports
     ERROR on /diagnostics; the controller logs the second valve_command publisher and the plant time
     jumping back, reports both on /diagnostics (ERROR) and counts them in its summary."""
-    context, _ = ros_context
+    context, executor = ros_context
     args = ['--ros-args', '-r', '__ns:=/dup', '-p', 'mode:=realtime', '-p', 'dt:=0.01', '-p',
             'diagnostics_period:=0.2']
     # the second plant starts once the first runs, so the two step counters differ by many ticks: two
     # plants started together tick in phase (same step, same time: the controller sees a repeat, never a
     # jump back; seen on a quiet machine)
     plants = [start_executable('ehss_plant', 'plant', args, lifetime=120, name='dup-plant-0')]
-    t_end = time.monotonic() + 60
-    while "ready:" not in plants[0].output() and time.monotonic() < t_end:
-        time.sleep(0.05)
-    time.sleep(0.3)   # 30 ticks at 100 Hz
+    assert spin_until(executor, lambda: 'ready:' in plants[0].output(), 60), plants[0].output()
+    spin_until(executor, lambda: False, 0.3)   # 30 ticks at 100 Hz
     plants.append(start_executable('ehss_plant', 'plant', args, lifetime=120, name='dup-plant-1'))
     ctl = start_executable('ehss_controller', 'controller', ['--ros-args', '-r', '__ns:=/dup'], lifetime=120)
     p = _Probe(context, '/dup')

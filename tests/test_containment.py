@@ -311,16 +311,14 @@ def _port_free(port: int) -> bool:
 
 
 def _stop_run(argv: list[str], sig: str, log: Path, ready, start_timeout: float = 240.0,
-              settle: float = 0.0, env: dict | None = None):
-    """Run ``tools/ehss ARGV`` in its own session (environment ``env``, default this process's), wait
-    until ``ready(output, roles)``, send ``sig`` to it alone (a supervisor's kill; a terminal's Ctrl-C
-    reaches the CLI's group, which holds only the CLI and the children it did not put in sessions of their
-    own), and return (exit code, output, the descendants seen before the signal, seconds until the last of
-    them was gone, survivors)."""
-    log.parent.mkdir(parents=True, exist_ok=True)
+              settle: float = 0.0):
+    """Run ``tools/ehss ARGV`` in its own session, wait until ``ready(output, roles)``, send ``sig`` to
+    it alone (a supervisor's kill; a terminal's Ctrl-C reaches the CLI's group, which holds only the CLI
+    and the children it did not put in sessions of their own), and return (exit code, output, the
+    descendants seen before the signal, seconds until the last of them was gone, survivors)."""
     with open(log, 'wb') as fh:
         cli = subprocess.Popen([str(EHSS), *argv], cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT,
-                               stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+                               stdin=subprocess.DEVNULL, start_new_session=True)
     tree: dict[int, tuple[int, str]] = {}
     try:
         end = time.monotonic() + start_timeout
@@ -385,40 +383,13 @@ def _check(sig: str, rc: int, out: str, tree, gone: float, survivors, clean_rc: 
     assert 'Traceback' not in out, out
 
 
-def _each_signal(case, tmp_path: Path, signals=STOP_SIGNALS) -> None:
-    """``case(sig, folder, env)`` for every stop signal, one after another, each with ``env`` on a ROS
-    domain of its own (reserved for the case, ``ehss_lab.runtime.reserve_domain``), so that the runs never
-    meet; fails naming every signal whose case failed, with its message. (The cases once ran side by side,
-    one thread each: ~20 Fast DDS participants starting at once on the host, and discovery then missed an
-    endpoint for a minute in 2 of 2 fresh-clone runs, in this module and in later ones; one after another
-    they did not.)"""
-    failed = []
-    for sig in signals:
-        try:
-            with runtime.reserve_domain() as lease:
-                dom = str(lease.domain_id)
-                case(sig, tmp_path / sig, {**os.environ, 'ROS_DOMAIN_ID': dom, runtime.LEASE_VAR: dom})
-        except Exception as exc:  # noqa: BLE001 - reported below, per signal
-            failed.append(f'{sig}: {type(exc).__name__}: {exc}')
-    assert not failed, '\n\n'.join(failed)
-
-
-def _domain(env: dict) -> dict:
-    """The ROS domain of a case's environment, as ``start_executable``'s extra environment."""
-    return {k: env[k] for k in ('ROS_DOMAIN_ID', runtime.LEASE_VAR)}
-
-
 DEMO_VARIANTS = {'demo': [], 'demo --composed': ['--composed'], 'demo --live': ['--live']}
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
 @pytest.mark.parametrize('variant', sorted(DEMO_VARIANTS))
-def test_demo_children_end_with_it_and_the_bag_is_finished(variant, tmp_path: Path) -> None:
-    """Every stop signal, one demo each."""
-    _each_signal(lambda sig, folder, env: _demo_stop(variant, sig, folder, env), tmp_path)
-
-
-def _demo_stop(variant: str, sig: str, tmp_path: Path, env: dict) -> None:
+def test_demo_children_end_with_it_and_the_bag_is_finished(variant, sig, tmp_path: Path) -> None:
     out_dir = tmp_path / 'demo'
     extra = list(DEMO_VARIANTS[variant])
     port = 0
@@ -430,8 +401,7 @@ def _demo_stop(variant: str, sig: str, tmp_path: Path, env: dict) -> None:
         roles.add('bridge')
     rc, out, tree, gone, survivors = _stop_run(
         ['demo', '--duration', '120', '--out', str(out_dir), '--placement', 'none', *extra], sig,
-        tmp_path / 'cli.log', lambda o, r: 'running 120 s in real time' in o and roles <= set(r),
-        env=env)
+        tmp_path / 'cli.log', lambda o, r: 'running 120 s in real time' in o and roles <= set(r))
     _check(sig, rc, out, tree, gone, survivors, 130, roles, variant)
     if sig != 'SIGKILL':
         assert 'interrupted' in out and 'plant paused' in out, out
@@ -442,22 +412,18 @@ def _demo_stop(variant: str, sig: str, tmp_path: Path, env: dict) -> None:
 
 
 @pytest.mark.ros
-def test_live_bridge_ends_with_it_and_frees_its_ports(tmp_path: Path) -> None:
-    """Every stop signal, one `live` each."""
-    _each_signal(_live_stop, tmp_path)
-
-
-def _live_stop(sig: str, tmp_path: Path, env: dict) -> None:
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_live_bridge_ends_with_it_and_frees_its_ports(sig, tmp_path: Path) -> None:
     port, http = _free_port(), _free_port()
     rc, out, tree, gone, survivors = _stop_run(
         ['live', '--port', str(port), '--http-port', str(http), '--namespace', '/pclive'], sig,
-        tmp_path / 'cli.log', lambda o, r: '{"live"' in o and 'bridge' in r, env=env)
+        tmp_path / 'cli.log', lambda o, r: '{"live"' in o and 'bridge' in r)
     _check(sig, rc, out, tree, gone, survivors, 0, {'bridge'}, 'live')
     assert _port_free(port) and _port_free(http)
     # the next `live` on the same ports starts (it failed "Address already in use" before)
     rc2, out2, *_ = _stop_run(['live', '--port', str(port), '--http-port', str(http), '--namespace',
                                '/pclive'], 'SIGINT', tmp_path / 'cli2.log',
-                              lambda o, r: '{"live"' in o and 'bridge' in r, env=env)
+                              lambda o, r: '{"live"' in o and 'bridge' in r)
     assert rc2 == 0 and 'Address already in use' not in out2, out2
 
 
@@ -478,63 +444,55 @@ def lab_bag(tmp_path_factory) -> Path:
 
 
 @pytest.mark.ros
-def test_replay_loop_ends_with_it(lab_bag: Path, tmp_path: Path) -> None:
-    """Every stop signal, one `replay --loop` each."""
-    def case(sig: str, folder: Path, env: dict) -> None:
-        rc, out, tree, gone, survivors = _stop_run(
-            ['replay', str(lab_bag), '--loop'], sig, folder / 'cli.log',
-            lambda o, r: '"replay_ready"' in o and 'replay' in r, settle=1.0, env=env)
-        _check(sig, rc, out, tree, gone, survivors, 0, {'replay'}, 'replay --loop')
-    _each_signal(case, tmp_path)
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_replay_loop_ends_with_it(sig, lab_bag: Path, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['replay', str(lab_bag), '--loop'], sig, tmp_path / 'cli.log',
+        lambda o, r: '"replay_ready"' in o and 'replay' in r, settle=1.0)
+    _check(sig, rc, out, tree, gone, survivors, 0, {'replay'}, 'replay --loop')
 
 
 @pytest.mark.ros
-def test_record_ends_with_it_and_finishes_its_bag(lab_bag: Path, tmp_path: Path) -> None:
-    """Every stop signal, one `record` (and the replay it records) each."""
-    def case(sig: str, folder: Path, env: dict) -> None:
-        source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
-                                                            'loop:=true'], env=_domain(env), lifetime=300)
-        try:
-            bag = folder / 'rec'
-            rc, out, tree, gone, survivors = _stop_run(
-                ['record', '-o', str(bag), '--namespace', '/pcrec', '--topics', 'plant_state', '--expect',
-                 'plant_state'], sig, folder / 'cli.log',
-                lambda o, r: 'recorder_ready' in o and 'recorder' in r, settle=1.5, env=env)
-        finally:
-            source.stop()
-        _check(sig, rc, out, tree, gone, survivors, 0, {'recorder'}, 'record')
-        n, finalised = _bag_messages(bag)
-        assert n > 0 and finalised, (n, finalised)
-        if sig != 'SIGKILL':   # the recorder's summary reached the CLI's output
-            assert '{"recorder":' in out, out
-    _each_signal(case, tmp_path)
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_record_ends_with_it_and_finishes_its_bag(sig, lab_bag: Path, tmp_path: Path) -> None:
+    source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
+                                                        'loop:=true'], lifetime=300)
+    try:
+        bag = tmp_path / 'rec'
+        rc, out, tree, gone, survivors = _stop_run(
+            ['record', '-o', str(bag), '--namespace', '/pcrec', '--topics', 'plant_state', '--expect',
+             'plant_state'], sig, tmp_path / 'cli.log',
+            lambda o, r: 'recorder_ready' in o and 'recorder' in r, settle=1.5)
+    finally:
+        source.stop()
+    _check(sig, rc, out, tree, gone, survivors, 0, {'recorder'}, 'record')
+    n, finalised = _bag_messages(bag)
+    assert n > 0 and finalised, (n, finalised)
+    if sig != 'SIGKILL':   # the recorder's summary reached the CLI's output
+        assert '{"recorder":' in out, out
 
 
 @pytest.mark.ros
-def test_tune_over_hil_rigs_and_tuner_end_with_it(tmp_path: Path) -> None:
-    """Every stop signal, one HIL tune each."""
-    def case(sig: str, folder: Path, env: dict) -> None:
-        rc, out, tree, gone, survivors = _stop_run(
-            ['tune', '--ros', '--evaluator', 'hil', '--rigs', '1', '--namespace', '/pctune', '--colony', '4',
-             '--cycles', '50', '--duration', '0.5', '--out', str(folder / 'tune')], sig, folder / 'cli.log',
-            lambda o, r: 'cycle 1 ' in o and 'tuner' in r, env=env)
-        _check(sig, rc, out, tree, gone, survivors, 130, {'tuner'}, 'tune --ros hil')
-        if sig != 'SIGKILL':   # cancelled: the best so far is reported, with the history the tuner wrote
-            assert 'interrupted: cancelling' in out and 'best so far' in out, out
-            assert (folder / 'tune' / 'history.json').exists()
-    _each_signal(case, tmp_path)
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_tune_over_hil_rigs_and_tuner_end_with_it(sig, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['tune', '--ros', '--evaluator', 'hil', '--rigs', '1', '--namespace', '/pctune', '--colony', '4',
+         '--cycles', '50', '--duration', '0.5', '--out', str(tmp_path / 'tune')], sig, tmp_path / 'cli.log',
+        lambda o, r: 'cycle 1 ' in o and 'tuner' in r)
+    _check(sig, rc, out, tree, gone, survivors, 130, {'tuner'}, 'tune --ros hil')
+    if sig != 'SIGKILL':   # cancelled: the best so far is reported, with the history the tuner wrote
+        assert 'interrupted: cancelling' in out and 'best so far' in out, out
+        assert (tmp_path / 'tune' / 'history.json').exists()
 
 
 @pytest.mark.ros
-def test_tune_process_pool_workers_end_with_it(tmp_path: Path) -> None:
-    """Every stop signal, one process-pool tune each."""
-    def case(sig: str, folder: Path, env: dict) -> None:
-        rc, out, tree, gone, survivors = _stop_run(
-            ['tune', '--parallel', 'processes', '--colony', '8', '--cycles', '10000', '--duration', '2',
-             '--out', str(folder / 'tune')], sig, folder / 'cli.log',
-            lambda o, r: 'cycle 1/' in o and 'worker' in r, env=env)
-        _check(sig, rc, out, tree, gone, survivors, 130, {'worker'}, 'tune --parallel processes')
-    _each_signal(case, tmp_path)
+@pytest.mark.parametrize('sig', STOP_SIGNALS)
+def test_tune_process_pool_workers_end_with_it(sig, tmp_path: Path) -> None:
+    rc, out, tree, gone, survivors = _stop_run(
+        ['tune', '--parallel', 'processes', '--colony', '8', '--cycles', '10000', '--duration', '2',
+         '--out', str(tmp_path / 'tune')], sig, tmp_path / 'cli.log',
+        lambda o, r: 'cycle 1/' in o and 'worker' in r)
+    _check(sig, rc, out, tree, gone, survivors, 130, {'worker'}, 'tune --parallel processes')
 
 
 NODES_READY = {   # node -> (package, executable, extra arguments, what it says once it runs)
@@ -547,16 +505,11 @@ NODES_READY = {   # node -> (package, executable, extra arguments, what it says 
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('sig', ['SIGHUP', 'SIGTERM'])
 @pytest.mark.parametrize('node', sorted(NODES_READY))
-def test_every_node_takes_sighup_and_sigterm_as_a_clean_stop(node, lab_bag, tmp_path: Path) -> None:
+def test_every_node_takes_sighup_and_sigterm_as_a_clean_stop(node, sig, lab_bag, tmp_path: Path) -> None:
     """A closed terminal (SIGHUP) or a supervisor (SIGTERM) stops a node cleanly: exit 0, its summary, and
-    the recorder's bag finished (it once died on SIGHUP with "File end magic is invalid"). The two
-    signals one after another, each node on a domain of its own."""
-    _each_signal(lambda sig, folder, env: _node_stop(node, sig, folder, _domain(env), lab_bag), tmp_path,
-                 signals=['SIGHUP', 'SIGTERM'])
-
-
-def _node_stop(node: str, sig: str, tmp_path: Path, domain: dict, lab_bag: Path) -> None:
+    the recorder's bag finished (it once died on SIGHUP with "File end magic is invalid")."""
     pkg, exe, extra, ready = NODES_READY[node]
     ns = f'/pcsig_{node}'
     args = ['--ros-args', '-r', f'__ns:={ns}', *extra]
@@ -566,8 +519,8 @@ def _node_stop(node: str, sig: str, tmp_path: Path, domain: dict, lab_bag: Path)
         args = ['--ros-args', '-r', '__ns:=/pcrec', '-p', f'output:={bag}', '-p', 'topics:=[plant_state]',
                 '-p', 'expect:=[plant_state]']
         source = start_executable('ehss_record', 'replay', ['--ros-args', '-p', f'bag:={lab_bag}', '-p',
-                                                            'loop:=true'], env=domain, lifetime=120)
-    proc = start_executable(pkg, exe, args, env=domain, lifetime=180)
+                                                            'loop:=true'], lifetime=120)
+    proc = start_executable(pkg, exe, args, lifetime=180)
     try:
         end = time.monotonic() + 150
         while ready not in proc.output() and proc.alive() and time.monotonic() < end:
